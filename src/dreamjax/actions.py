@@ -1,0 +1,55 @@
+"""The robot's action space (paper Section 6.1).
+
+An action is ``a = (d_alpha, d_v, d_omega)`` in physical units: rotate by d_alpha
+degrees, move d_v centimetres forward, then rotate by d_omega degrees. Positive
+angles turn counter-clockwise (to the left). This module is numpy-only so that the
+robot side can use it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+NAMES = ("d_alpha_deg", "d_v_cm", "d_omega_deg")
+LOW = np.array([-30.0, 0.0, -30.0], dtype=np.float32)
+HIGH = np.array([30.0, 20.0, 30.0], dtype=np.float32)
+# Slack for float round-off when reading actions back from files.
+TOLERANCE = 1e-4
+
+
+def bounds() -> dict:
+    """The bounds as a JSON-friendly dict, stored with recordings and exports."""
+    return {"names": list(NAMES), "low": LOW.tolist(), "high": HIGH.tolist()}
+
+
+def check(actions, where: str = "action") -> np.ndarray:
+    """Validate actions of shape (..., 3); return them as float32.
+
+    Raises ValueError naming ``where``, the first bad index and the component when
+    an action is non-finite or outside [LOW, HIGH].
+    """
+    a = np.asarray(actions, dtype=np.float64)
+    if a.ndim == 0 or a.shape[-1] != 3:
+        raise ValueError(f"{where}: expected shape (..., 3) (d_alpha_deg, d_v_cm, d_omega_deg), got {a.shape}")
+    bad = ~np.isfinite(a)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(f"{where}: non-finite {NAMES[idx[-1]]} at index {idx[:-1]}: {a[idx]}")
+    out = (a < LOW - TOLERANCE) | (a > HIGH + TOLERANCE)
+    if out.any():
+        idx = tuple(int(i) for i in np.argwhere(out)[0])
+        c = idx[-1]
+        raise ValueError(
+            f"{where}: {NAMES[c]}={a[idx]:.4g} at index {idx[:-1]} is outside [{LOW[c]:g}, {HIGH[c]:g}]"
+        )
+    return np.clip(a, LOW, HIGH).astype(np.float32)
+
+
+def to_unit(actions: np.ndarray) -> np.ndarray:
+    """Scale physical actions (..., 3) to [-1, 1] per component."""
+    return 2.0 * (actions - LOW) / (HIGH - LOW) - 1.0
+
+
+def from_unit(u: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`to_unit`: [-1, 1] (..., 3) to physical units."""
+    return LOW + (u + 1.0) * 0.5 * (HIGH - LOW)

@@ -1,0 +1,272 @@
+"""Recordings on disk: schema, validation, atomic writes, loading and batching.
+
+A recording is a folder with ``manifest.json`` and ``episode_00000.npz``, ... Each
+episode holds (DESIGN.md, "Recordings on disk"):
+
+    images     uint8   (T+1, H, W, 3) RGB
+    actions    float32 (T, 3)   d_alpha deg, d_v cm, d_omega deg (paper Section 6.1)
+    goal       bool    (T+1,)   goal flag of each frame
+    poses      float32 (T+1, 3) x m, y m, theta rad        (optional)
+    target_xy  float32 (2,)     target position, m          (optional)
+    target_id  int32   ()       index into manifest target_names (optional)
+
+The dreaming model trains on pairs ``(I_t, a_t, I_t+1, goal_t+1)`` (paper Section 4).
+Every error names the file and the field at fault.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+import zipfile
+
+import numpy as np
+
+from dreamjax import actions as A
+
+SCHEMA_VERSION = 1
+MANIFEST = "manifest.json"
+REQUIRED_MANIFEST_KEYS = ("schema_version", "image_size", "action_bounds", "episodes")
+
+
+class RecordingError(ValueError):
+    """A recording on disk is missing, malformed or inconsistent."""
+
+
+def episode_path(root: str, index: int) -> str:
+    return os.path.join(root, f"episode_{index:05d}.npz")
+
+
+# -- atomic writes ------------------------------------------------------------------
+def _atomic(path: str, write) -> None:
+    """Call ``write(file)`` on a temp file beside ``path``, then rename it into place."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path), suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_json(path: str, obj) -> None:
+    _atomic(path, lambda f: f.write((json.dumps(obj, indent=2) + "\n").encode()))
+
+
+def write_episode(path: str, episode: dict) -> None:
+    """Write one episode's arrays atomically (compressed npz)."""
+    _atomic(path, lambda f: np.savez_compressed(f, **episode))
+
+
+# -- validation ---------------------------------------------------------------------
+def read_manifest(root: str) -> dict:
+    """Read and check ``root/manifest.json``."""
+    path = os.path.join(root, MANIFEST)
+    if not os.path.isdir(root):
+        raise RecordingError(f"recording folder not found: {root}")
+    if not os.path.isfile(path):
+        raise RecordingError(f"{path}: manifest missing (is {root} a dreamjax recording?)")
+    try:
+        with open(path) as f:
+            manifest = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise RecordingError(f"{path}: unreadable manifest: {e}") from None
+    if not isinstance(manifest, dict):
+        raise RecordingError(f"{path}: manifest must be a JSON object")
+    for key in REQUIRED_MANIFEST_KEYS:
+        if key not in manifest:
+            raise RecordingError(f"{path}: manifest field '{key}' missing")
+    if manifest["schema_version"] != SCHEMA_VERSION:
+        raise RecordingError(
+            f"{path}: schema_version {manifest['schema_version']!r} is not supported (expected {SCHEMA_VERSION})"
+        )
+    size = manifest["image_size"]
+    if not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v > 0 for v in size)):
+        raise RecordingError(f"{path}: field 'image_size' must be [height, width], got {size!r}")
+    if not (isinstance(manifest["episodes"], int) and manifest["episodes"] >= 0):
+        raise RecordingError(f"{path}: field 'episodes' must be a count, got {manifest['episodes']!r}")
+    if manifest.get("complete") is False:
+        raise RecordingError(
+            f"{path}: the recording is incomplete (an interrupted collection); rerun the same command to finish it"
+        )
+    return manifest
+
+
+def _field(path, data, name, dtype, shape, required=True):
+    """Fetch ``name`` from an open npz and check its dtype and shape (None = any size)."""
+    if name not in data.files:
+        if required:
+            raise RecordingError(f"{path}: field '{name}' missing")
+        return None
+    try:
+        arr = data[name]
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
+        raise RecordingError(f"{path}: field '{name}' unreadable (truncated or corrupt file?): {e}") from None
+    if arr.dtype != np.dtype(dtype):
+        raise RecordingError(f"{path}: field '{name}' has dtype {arr.dtype}, expected {np.dtype(dtype)}")
+    if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise RecordingError(f"{path}: field '{name}' has shape {arr.shape}, expected {want}")
+    return arr
+
+
+def validate_episode(path: str, image_size, n_targets: int | None = None) -> dict:
+    """Load one episode file and check every field; returns its arrays.
+
+    ``image_size`` is (H, W). Raises RecordingError naming ``path`` and the field.
+    """
+    h, w = image_size
+    if not os.path.isfile(path):
+        raise RecordingError(f"{path}: episode file missing")
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
+        raise RecordingError(f"{path}: not a readable npz file (truncated or corrupt?): {e}") from None
+    with data:
+        images = _field(path, data, "images", np.uint8, (None, h, w, 3))
+        t1 = images.shape[0]
+        if t1 < 2:
+            raise RecordingError(f"{path}: field 'images' has {t1} frame(s); an episode needs at least 2")
+        actions = _field(path, data, "actions", np.float32, (t1 - 1, 3))
+        goal = _field(path, data, "goal", np.bool_, (t1,))
+        poses = _field(path, data, "poses", np.float32, (t1, 3), required=False)
+        target_xy = _field(path, data, "target_xy", np.float32, (2,), required=False)
+        target_id = None
+        if "target_id" in data.files:
+            target_id = data["target_id"]
+            if target_id.shape != () or not np.issubdtype(target_id.dtype, np.integer):
+                raise RecordingError(f"{path}: field 'target_id' must be an integer scalar, got "
+                                     f"{target_id.dtype} {target_id.shape}")
+            if n_targets is not None and not 0 <= int(target_id) < n_targets:
+                raise RecordingError(f"{path}: field 'target_id' = {int(target_id)} is not in [0, {n_targets})")
+    try:
+        A.check(actions, f"{path}: field 'actions'")
+    except ValueError as e:
+        raise RecordingError(str(e)) from None
+    for name, arr in (("poses", poses), ("target_xy", target_xy)):
+        if arr is not None and not np.isfinite(arr).all():
+            raise RecordingError(f"{path}: field '{name}' contains NaN or inf")
+    out = {"images": images, "actions": actions, "goal": goal}
+    if poses is not None:
+        out["poses"] = poses
+    if target_xy is not None:
+        out["target_xy"] = target_xy
+    if target_id is not None:
+        out["target_id"] = np.int32(target_id)
+    return out
+
+
+# -- loading ------------------------------------------------------------------------
+@dataclasses.dataclass
+class Recording:
+    """A validated recording (or a split of one) held in memory.
+
+    images: uint8 (N, H, W, 3), every frame of every episode, episode after episode;
+    actions: float32 (P, 3), one per pair; pair_frame: int64 (P,), index of I_t in
+    ``images`` for each pair (I_t+1 is the next frame); goal: bool (N,);
+    frame_episode: int64 (N,), the episode each frame belongs to; poses: float32
+    (N, 3) or None; target_id: int32 (N,) (-1 where unknown); episodes: the episode
+    indices held; manifest: the recording's manifest.
+    """
+
+    root: str
+    manifest: dict
+    episodes: np.ndarray
+    images: np.ndarray
+    actions: np.ndarray
+    pair_frame: np.ndarray
+    goal: np.ndarray
+    frame_episode: np.ndarray
+    poses: np.ndarray | None
+    target_id: np.ndarray
+    target_xy: np.ndarray  # float32 (N, 2), NaN where unknown
+
+    @property
+    def num_pairs(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return tuple(self.images.shape[1:3])
+
+    def subset(self, episodes) -> "Recording":
+        """The recording restricted to the given episode indices."""
+        episodes = np.asarray(sorted(int(e) for e in episodes), dtype=np.int64)
+        keep = np.isin(self.frame_episode, episodes)
+        new_index = np.cumsum(keep) - 1
+        pair_keep = keep[self.pair_frame]
+        return Recording(
+            root=self.root,
+            manifest=self.manifest,
+            episodes=episodes,
+            images=self.images[keep],
+            actions=self.actions[pair_keep],
+            pair_frame=new_index[self.pair_frame[pair_keep]],
+            goal=self.goal[keep],
+            frame_episode=self.frame_episode[keep],
+            poses=None if self.poses is None else self.poses[keep],
+            target_id=self.target_id[keep],
+            target_xy=self.target_xy[keep],
+        )
+
+    def split(self, val_fraction: float = 0.1, seed: int = 0) -> tuple["Recording", "Recording"]:
+        """Split by episode into (train, validation); at least one episode each when
+        there are two or more episodes."""
+        if not 0.0 <= val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+        order = np.random.default_rng(seed).permutation(self.episodes)
+        n_val = int(round(val_fraction * len(order)))
+        if val_fraction > 0 and len(order) >= 2:
+            n_val = min(max(n_val, 1), len(order) - 1)
+        return self.subset(order[n_val:]), self.subset(order[:n_val])
+
+    def batches(self, batch_size: int, seed: int | None = 0, drop_last: bool = False):
+        """Yield ``(I_t, a_t, I_t+1, goal_t+1)`` numpy batches over all pairs once.
+
+        Shapes: uint8 (B, H, W, 3), float32 (B, 3), uint8 (B, H, W, 3), bool (B,).
+        Shuffled with ``seed``; in order when ``seed`` is None.
+        """
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        n = self.num_pairs
+        order = np.arange(n) if seed is None else np.random.default_rng(seed).permutation(n)
+        stop = n - n % batch_size if drop_last else n
+        for start in range(0, stop, batch_size):
+            idx = order[start : start + batch_size]
+            f = self.pair_frame[idx]
+            yield self.images[f], self.actions[idx], self.images[f + 1], self.goal[f + 1]
+
+
+def load(root: str) -> Recording:
+    """Validate the recording at ``root`` (manifest and every episode) and load it."""
+    manifest = read_manifest(root)
+    size = tuple(manifest["image_size"])
+    n_targets = len(manifest["target_names"]) if "target_names" in manifest else None
+    if manifest["episodes"] < 1:
+        raise RecordingError(f"{os.path.join(root, MANIFEST)}: the recording has no episodes")
+    parts = [validate_episode(episode_path(root, i), size, n_targets) for i in range(manifest["episodes"])]
+    lengths = np.array([len(ep["images"]) for ep in parts])
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    has_poses = all("poses" in ep for ep in parts)
+    return Recording(
+        root=root,
+        manifest=manifest,
+        episodes=np.arange(len(parts)),
+        images=np.concatenate([ep["images"] for ep in parts]),
+        actions=np.concatenate([ep["actions"] for ep in parts]),
+        pair_frame=np.concatenate([s + np.arange(n - 1) for s, n in zip(starts, lengths)]).astype(np.int64),
+        goal=np.concatenate([ep["goal"] for ep in parts]),
+        frame_episode=np.repeat(np.arange(len(parts)), lengths),
+        poses=np.concatenate([ep["poses"] for ep in parts]) if has_poses else None,
+        target_id=np.repeat([int(ep.get("target_id", -1)) for ep in parts], lengths).astype(np.int32),
+        target_xy=np.repeat([ep.get("target_xy", np.full(2, np.nan, np.float32)) for ep in parts], lengths,
+                            axis=0).astype(np.float32),
+    )

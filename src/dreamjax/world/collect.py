@@ -1,0 +1,208 @@
+"""Random-action recordings in the office (paper Section 6.1: 400 x 100 random actions).
+
+Episode ``i`` is drawn from ``SeedSequence([seed, i])`` alone, so episodes can be
+recorded in any order, by any number of worker processes, and an interrupted
+collection rerun with the same arguments completes to exactly the recording an
+uninterrupted run writes. Each episode file is written atomically; the manifest says
+``complete: false`` until every episode is on disk.
+
+Random walks rarely reach a target, yet the goal detector needs positive frames, so
+a fraction ``near_fraction`` of episodes starts within a metre of the target,
+roughly facing it (the manifest reports the resulting goal fraction).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import multiprocessing as mp
+import os
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from dreamjax import actions as A
+from dreamjax import data
+from dreamjax.world import office
+
+
+@dataclasses.dataclass(frozen=True)
+class CollectConfig:
+    """Settings of one collection; all of them except ``episodes`` fix its content."""
+
+    episodes: int = 400
+    steps: int = 100
+    seed: int = 0
+    image_size: int = 64
+    targets: tuple[str, ...] = office.SEEN_TARGETS
+    obstacle: bool = False
+    actuation_noise: float = 0.0
+    near_fraction: float = 0.8
+    smooth: float = 0.0  # AR(1) correlation of successive random actions, in [0, 1)
+
+    def __post_init__(self):
+        if self.episodes < 1 or self.steps < 1:
+            raise ValueError(f"episodes and steps must be >= 1, got {self.episodes} and {self.steps}")
+        if not 0.0 <= self.smooth < 1.0:
+            raise ValueError(f"smooth must be in [0, 1), got {self.smooth}")
+        if not 0.0 <= self.near_fraction <= 1.0:
+            raise ValueError(f"near_fraction must be in [0, 1], got {self.near_fraction}")
+
+    def content_settings(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("episodes")
+        d["targets"] = list(self.targets)
+        return d
+
+
+def random_actions(rng: np.random.Generator, steps: int, smooth: float = 0.0) -> np.ndarray:
+    """(steps, 3) float32 random actions, uniform within the bounds.
+
+    With ``smooth`` = rho > 0, successive actions are correlated: a Gaussian AR(1)
+    process z_t = rho z_t-1 + sqrt(1 - rho^2) e_t mapped through the normal CDF, so
+    each action is still uniform within the bounds marginally.
+    """
+    if smooth <= 0:
+        u = rng.uniform(size=(steps, 3))
+    else:
+        z = np.empty((steps, 3))
+        z[0] = rng.normal(size=3)
+        e = rng.normal(size=(steps, 3))
+        for t in range(1, steps):
+            z[t] = smooth * z[t - 1] + np.sqrt(1 - smooth**2) * e[t]
+        u = 0.5 * (1.0 + np.vectorize(math.erf)(z / np.sqrt(2.0)))
+    return (A.LOW + u * (A.HIGH - A.LOW)).astype(np.float32)
+
+
+def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int) -> dict:
+    """Record episode ``index``: a reset then ``cfg.steps`` random actions."""
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, index]))
+    near = bool(rng.uniform() < cfg.near_fraction)
+    obs = world.reset(rng, near=near)
+    acts = random_actions(rng, cfg.steps, cfg.smooth)
+    images, poses, goal = [obs.image], [obs.pose], [obs.goal]
+    for a in acts:
+        obs = world.step(a)
+        images.append(obs.image)
+        poses.append(obs.pose)
+        goal.append(obs.goal)
+    return {
+        "images": np.stack(images),
+        "actions": acts,
+        "poses": np.stack(poses).astype(np.float32),
+        "goal": np.array(goal, dtype=bool),
+        "target_xy": obs.target_xy.astype(np.float32),
+        "target_id": np.int32(obs.target_id),
+    }
+
+
+def _make_world(cfg: CollectConfig) -> office.OfficeWorld:
+    return office.OfficeWorld(cfg.image_size, cfg.targets, cfg.obstacle, cfg.actuation_noise)
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(cfg: CollectConfig, root: str):
+    _WORKER["world"] = _make_world(cfg)
+    _WORKER["cfg"], _WORKER["root"] = cfg, root
+
+
+def _worker_record(index: int) -> int:
+    ep = record_episode(_WORKER["world"], _WORKER["cfg"], index)
+    data.write_episode(data.episode_path(_WORKER["root"], index), ep)
+    return int(ep["actions"].shape[0]) + 1
+
+
+def _manifest(cfg: CollectConfig, world: office.OfficeWorld, complete: bool, **extra) -> dict:
+    return {
+        "schema_version": data.SCHEMA_VERSION,
+        "source": "pybullet-office",
+        "created_by": "dreamjax collect",
+        "complete": complete,
+        "episodes": cfg.episodes,
+        "image_size": [cfg.image_size, cfg.image_size],
+        "action_bounds": A.bounds(),
+        "target_names": list(cfg.targets),
+        "settings": cfg.content_settings(),
+        "world": world.layout(),
+        **extra,
+    }
+
+
+def _check_resumable(root: str, cfg: CollectConfig):
+    """Refuse to mix settings: an existing manifest must describe the same content."""
+    path = os.path.join(root, data.MANIFEST)
+    if not os.path.exists(path):
+        if os.path.isdir(root) and any(n.startswith("episode_") for n in os.listdir(root)):
+            raise data.RecordingError(f"{root} holds episode files but no manifest; use another --out")
+        return
+    try:
+        with open(path) as f:
+            old = json.load(f)["settings"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise data.RecordingError(f"{path}: cannot resume, unreadable manifest ({e}); use another --out") from None
+    new = cfg.content_settings()
+    diff = {k: (old.get(k), v) for k, v in new.items() if old.get(k) != v}
+    if diff:
+        lines = ", ".join(f"{k}: {a!r} on disk vs {b!r} now" for k, (a, b) in diff.items())
+        raise data.RecordingError(f"{root} was recorded with other settings ({lines}); use another --out")
+
+
+def collect(root: str, cfg: CollectConfig, workers: int | None = None, progress: bool = True) -> dict:
+    """Record ``cfg.episodes`` episodes into ``root``, keeping valid episodes already
+    there (resume). Returns the final manifest."""
+    _check_resumable(root, cfg)
+    os.makedirs(root, exist_ok=True)
+    world = _make_world(cfg)
+    size = (cfg.image_size, cfg.image_size)
+    todo = []
+    for i in range(cfg.episodes):
+        path = data.episode_path(root, i)
+        if os.path.exists(path):
+            try:
+                data.validate_episode(path, size, len(cfg.targets))
+                continue
+            except data.RecordingError as e:
+                print(f"re-recording a damaged episode: {e}")
+        todo.append(i)
+    data.write_json(os.path.join(root, data.MANIFEST), _manifest(cfg, world, complete=False))
+    frames_per_episode = cfg.steps + 1
+    workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(todo) * frames_per_episode, unit="frame", desc=f"collect {root}", disable=not progress,
+               initial=0, dynamic_ncols=True)
+    if cfg.episodes - len(todo):
+        bar.write(f"resuming: {cfg.episodes - len(todo)} of {cfg.episodes} episodes already recorded")
+    try:
+        if workers == 1:
+            for i in todo:
+                ep = record_episode(world, cfg, i)
+                data.write_episode(data.episode_path(root, i), ep)
+                bar.update(frames_per_episode)
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(workers, initializer=_worker_init, initargs=(cfg, root)) as pool:
+                for n in pool.imap_unordered(_worker_record, todo):
+                    bar.update(n)
+    finally:
+        bar.close()
+    elapsed = time.perf_counter() - t0
+    world.close()
+    goal = [np.load(data.episode_path(root, i))["goal"] for i in range(cfg.episodes)]
+    n_frames = int(sum(len(g) for g in goal))
+    rate = len(todo) * frames_per_episode / elapsed if todo and elapsed > 0 else None
+    stats = {
+        "frames": n_frames,
+        "pairs": n_frames - cfg.episodes,
+        "goal_frames": int(sum(int(g.sum()) for g in goal)),
+        "goal_fraction": float(sum(int(g.sum()) for g in goal) / n_frames),
+        "episodes_with_goal": int(sum(bool(g.any()) for g in goal)),
+        "frames_per_s_last_run": rate,
+        "workers": workers,
+    }
+    manifest = _manifest(cfg, world, complete=True, stats=stats)
+    data.write_json(os.path.join(root, data.MANIFEST), manifest)
+    return manifest

@@ -1,0 +1,50 @@
+import os
+import subprocess
+import sys
+
+import cv2
+import pytest
+
+from dreamjax.__main__ import build_parser, main
+from tests.conftest import SAMPLE
+
+STAGES = ["collect", "import-recording", "show"]
+
+
+def test_every_stage_has_help():
+    out = subprocess.run([sys.executable, "-m", "dreamjax", "--help"], capture_output=True, text=True, check=True)
+    for stage in STAGES:
+        assert stage in out.stdout
+    for stage in STAGES:
+        with pytest.raises(SystemExit) as e:
+            build_parser().parse_args([stage, "--help"])
+        assert e.value.code == 0
+
+
+def test_readme_flow_import_then_show(tmp_path, capsys):
+    out = str(tmp_path / "myrobot")
+    assert main(["import-recording", "--frames", os.path.join(SAMPLE, "frames"),
+                 "--actions", os.path.join(SAMPLE, "actions.csv"), "--poses", os.path.join(SAMPLE, "poses.csv"),
+                 "--goal", os.path.join(SAMPLE, "goal.csv"), "--out", out]) == 0
+    png = str(tmp_path / "robot.png")
+    assert main(["show", out, "--out", png]) == 0
+    img = cv2.imread(png)
+    assert img is not None and img.shape[0] > 100 and img.shape[1] > 600
+
+
+def test_collect_and_show_a_small_office(tmp_path, capsys):
+    out = str(tmp_path / "office")
+    assert main(["collect", "--out", out, "--episodes", "2", "--steps", "4", "--image-size", "32",
+                 "--workers", "1", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "frames/s" in printed and "goal frames" in printed
+    png = str(tmp_path / "office.png")
+    assert main(["show", out, "--out", png, "--episodes", "2", "--frames", "5"]) == 0
+    assert cv2.imread(png).shape[1] > 500
+
+
+def test_bad_input_is_an_error_message_not_a_traceback(tmp_path, capsys):
+    assert main(["show", str(tmp_path / "none"), "--out", str(tmp_path / "x.png")]) == 2
+    assert "error: " in capsys.readouterr().err
+    assert main(["collect", "--out", str(tmp_path / "o"), "--targets", "nosuchthing", "--quiet"]) == 2
+    assert "unknown target 'nosuchthing'" in capsys.readouterr().err

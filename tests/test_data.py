@@ -1,0 +1,138 @@
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from dreamjax import data
+
+
+@pytest.fixture()
+def rec_copy(tiny_recording, tmp_path):
+    root = str(tmp_path / "copy")
+    shutil.copytree(tiny_recording, root)
+    return root
+
+
+def rewrite(root, index=0, **changes):
+    path = data.episode_path(root, index)
+    with np.load(path) as f:
+        ep = {k: f[k] for k in f.files}
+    for k, v in changes.items():
+        if v is None:
+            ep.pop(k)
+        else:
+            ep[k] = v
+    data.write_episode(path, ep)
+    return path
+
+
+def test_load_validates_and_holds_every_pair(tiny_recording):
+    rec = data.load(tiny_recording)
+    assert rec.images.shape == (3 * 7, 32, 32, 3) and rec.images.dtype == np.uint8
+    assert rec.num_pairs == 3 * 6 and rec.actions.dtype == np.float32
+    assert rec.poses.shape == (21, 3) and rec.goal.dtype == np.bool_
+    assert set(rec.target_id.tolist()) <= {0, 1}
+    # I_t+1 of every pair is the next frame of the same episode.
+    assert (rec.frame_episode[rec.pair_frame] == rec.frame_episode[rec.pair_frame + 1]).all()
+
+
+def test_batches_are_consistent_pairs(tiny_recording):
+    rec = data.load(tiny_recording)
+    ep0 = np.load(data.episode_path(tiny_recording, 0))
+    seen = 0
+    for i_t, a_t, i_t1, g_t1 in rec.batches(4, seed=3):
+        assert i_t.shape[1:] == (32, 32, 3) and a_t.shape[1:] == (3,) and g_t1.dtype == np.bool_
+        for k in range(len(a_t)):
+            hits = np.flatnonzero((ep0["actions"] == a_t[k]).all(1))
+            for t in hits:  # a pair from episode 0: check against the file itself
+                assert np.array_equal(i_t[k], ep0["images"][t]) and np.array_equal(i_t1[k], ep0["images"][t + 1])
+                assert g_t1[k] == ep0["goal"][t + 1]
+        seen += len(a_t)
+    assert seen == rec.num_pairs
+    first = [b[1] for b in rec.batches(5, seed=1)]
+    again = [b[1] for b in rec.batches(5, seed=1)]
+    assert all(np.array_equal(x, y) for x, y in zip(first, again))
+    assert sum(len(b[1]) for b in rec.batches(4, seed=0, drop_last=True)) == 16
+
+
+def test_split_is_by_episode_and_seeded(tiny_recording):
+    rec = data.load(tiny_recording)
+    train, val = rec.split(0.34, seed=0)
+    assert len(val.episodes) == 1 and len(train.episodes) == 2
+    assert not set(train.episodes) & set(val.episodes)
+    assert train.num_pairs + val.num_pairs == rec.num_pairs
+    assert np.array_equal(rec.split(0.34, seed=0)[1].episodes, val.episodes)
+    e = int(val.episodes[0])
+    assert np.array_equal(val.images, rec.images[rec.frame_episode == e])
+    for i_t, _, i_t1, _ in val.batches(100, seed=None):
+        assert np.array_equal(i_t[0], val.images[0]) and np.array_equal(i_t1[0], val.images[1])
+
+
+def test_missing_manifest(tmp_path):
+    with pytest.raises(data.RecordingError, match="manifest missing"):
+        data.load(str(tmp_path))
+    with pytest.raises(data.RecordingError, match="not found"):
+        data.load(str(tmp_path / "nothing"))
+
+
+def test_truncated_npz_names_the_file(rec_copy):
+    path = data.episode_path(rec_copy, 1)
+    size = os.path.getsize(path)
+    with open(path, "r+b") as f:
+        f.truncate(size // 2)
+    with pytest.raises(data.RecordingError, match=r"episode_00001\.npz: not a readable npz"):
+        data.load(rec_copy)
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("images", np.zeros((7, 16, 16, 3), np.uint8), r"'images' has shape \(7, 16, 16, 3\), expected \(\*, 32, 32, 3\)"),
+    ("images", np.zeros((7, 32, 32, 3), np.float32), "'images' has dtype float32, expected uint8"),
+    ("images", np.zeros((7, 32, 32), np.uint8), "'images' has shape"),
+    ("actions", np.zeros((5, 3), np.float32), r"'actions' has shape \(5, 3\), expected \(6, 3\)"),
+    ("actions", np.full((6, 3), np.nan, np.float32), "'actions'.*non-finite d_alpha_deg"),
+    ("actions", np.tile(np.float32([[0, 50, 0]]), (6, 1)), "d_v_cm=50 .* outside"),
+    ("goal", np.zeros(7, np.int64), "'goal' has dtype int64, expected bool"),
+    ("goal", None, "field 'goal' missing"),
+    ("poses", np.full((7, 3), np.nan, np.float32), "'poses' contains NaN"),
+    ("target_id", np.int32(9), "'target_id' = 9 is not in"),
+])
+def test_each_bad_field_is_rejected_naming_file_and_field(rec_copy, field, value, message):
+    rewrite(rec_copy, 2, **{field: value})
+    with pytest.raises(data.RecordingError, match=message) as err:
+        data.load(rec_copy)
+    assert "episode_00002.npz" in str(err.value)
+
+
+def test_bad_manifests(rec_copy):
+    path = os.path.join(rec_copy, data.MANIFEST)
+    m = json.load(open(path))
+    data.write_json(path, {**m, "schema_version": 99})
+    with pytest.raises(data.RecordingError, match="schema_version 99 is not supported"):
+        data.load(rec_copy)
+    data.write_json(path, {k: v for k, v in m.items() if k != "image_size"})
+    with pytest.raises(data.RecordingError, match="'image_size' missing"):
+        data.load(rec_copy)
+    with open(path, "w") as f:
+        f.write("{not json")
+    with pytest.raises(data.RecordingError, match="unreadable manifest"):
+        data.load(rec_copy)
+    data.write_json(path, {**m, "episodes": 4})
+    with pytest.raises(data.RecordingError, match="episode_00003.npz: episode file missing"):
+        data.load(rec_copy)
+
+
+def test_atomic_write_leaves_no_partial_file(tmp_path):
+    target = str(tmp_path / "episode_00000.npz")
+
+    class Boom(Exception):
+        pass
+
+    def write(f):
+        f.write(b"partial")
+        raise Boom
+
+    with pytest.raises(Boom):
+        data._atomic(target, write)
+    assert os.listdir(tmp_path) == []

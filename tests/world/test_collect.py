@@ -1,0 +1,95 @@
+import dataclasses
+import json
+import os
+
+import numpy as np
+import pytest
+
+from dreamjax import actions as A
+from dreamjax import data
+from dreamjax.world import collect
+from tests.conftest import TINY
+
+
+def arrays(root):
+    m = json.load(open(os.path.join(root, data.MANIFEST)))
+    return [dict(np.load(data.episode_path(root, i))) for i in range(m["episodes"])]
+
+
+def test_collection_is_valid_and_reports_goal_fraction(tiny_recording):
+    m = json.load(open(os.path.join(tiny_recording, data.MANIFEST)))
+    assert m["complete"] and m["episodes"] == 3 and m["image_size"] == [32, 32]
+    rec = data.load(tiny_recording)
+    assert m["stats"]["goal_fraction"] == pytest.approx(rec.goal.mean())
+    assert m["stats"]["frames"] == 21 and m["target_names"] == ["duck", "mug"]
+
+
+def test_same_seed_same_recording_with_any_worker_count(tiny_recording, tmp_path):
+    other = str(tmp_path / "again")
+    collect.collect(other, TINY, workers=2, progress=False)
+    for a, b in zip(arrays(tiny_recording), arrays(other)):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert np.array_equal(a[k], b[k]), k
+
+
+def test_interrupted_collection_resumes_to_the_complete_recording(tiny_recording, tmp_path, monkeypatch):
+    root = str(tmp_path / "interrupted")
+    real = collect.record_episode
+    calls = []
+
+    def flaky(world, cfg, index):
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        calls.append(index)
+        return real(world, cfg, index)
+
+    monkeypatch.setattr(collect, "record_episode", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        collect.collect(root, TINY, workers=1, progress=False)
+    assert sorted(n for n in os.listdir(root) if n.endswith(".npz")) == ["episode_00000.npz", "episode_00001.npz"]
+    with pytest.raises(data.RecordingError, match="incomplete"):
+        data.load(root)
+    before = os.path.getmtime(data.episode_path(root, 0))
+
+    monkeypatch.setattr(collect, "record_episode", real)
+    resumed = []
+    monkeypatch.setattr(collect, "record_episode", lambda w, c, i: resumed.append(i) or real(w, c, i))
+    collect.collect(root, TINY, workers=1, progress=False)
+    assert resumed == [2]  # only the missing episode was recorded
+    assert os.path.getmtime(data.episode_path(root, 0)) == before
+    for a, b in zip(arrays(tiny_recording), arrays(root)):
+        for k in a:
+            assert np.array_equal(a[k], b[k]), k
+    assert data.load(root).num_pairs == 18
+
+
+def test_damaged_episode_is_recorded_again(tiny_recording, tmp_path):
+    import shutil
+
+    root = str(tmp_path / "damaged")
+    shutil.copytree(tiny_recording, root)
+    with open(data.episode_path(root, 1), "wb") as f:
+        f.write(b"garbage")
+    collect.collect(root, TINY, workers=1, progress=False)
+    assert np.array_equal(arrays(root)[1]["images"], arrays(tiny_recording)[1]["images"])
+
+
+def test_resume_with_other_settings_is_refused(tiny_recording, tmp_path):
+    import shutil
+
+    root = str(tmp_path / "other")
+    shutil.copytree(tiny_recording, root)
+    with pytest.raises(data.RecordingError, match="seed: 7 on disk vs 8 now"):
+        collect.collect(root, dataclasses.replace(TINY, seed=8), workers=1, progress=False)
+
+
+def test_random_actions_uniform_within_bounds_and_smooth_option():
+    rng = np.random.default_rng(0)
+    a = collect.random_actions(rng, 4000)
+    assert a.dtype == np.float32 and (a >= A.LOW).all() and (a <= A.HIGH).all()
+    np.testing.assert_allclose(a.mean(0), (A.LOW + A.HIGH) / 2, atol=0.6)
+    s = collect.random_actions(rng, 4000, smooth=0.9)
+    assert (s >= A.LOW).all() and (s <= A.HIGH).all()
+    lag1 = [np.corrcoef(x[:-1, c], x[1:, c])[0, 1] for x in (a, s) for c in range(3)]
+    assert max(abs(v) for v in lag1[:3]) < 0.06 and min(lag1[3:]) > 0.8
