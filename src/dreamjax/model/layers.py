@@ -1,0 +1,143 @@
+"""Convolutions with the paper's parameter shapes, computed as matmuls (DESIGN.md).
+
+Parameters keep conv shapes (kernel ``(kh, kw, Cin, Cout)``, bias ``(Cout,)``) so that
+checkpoints and exports match Appendix A, but XLA:CPU runs ``lax.conv`` at these sizes
+far below its FLOP rate, so each layer computes the same maths as one matmul:
+
+* 1x1 conv: a per-position matmul;
+* kxk conv (VALID or SAME, any stride): im2col from k*k strided slices, then one dot;
+* 3x3 SAME conv on a grid of at most 2x2: exactly one dense map (H*W*Cin -> H*W*Cout);
+* 4x4 stride-2 transposed conv (output twice the input): four sub-pixel phases, each a
+  2x2 conv (four slices) done together as one batched dot.
+
+``*_reference`` are the plain ``lax`` forms; tests check both give the same output.
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+DN = ("NHWC", "HWIO", "NHWC")
+
+
+def _same_pads(k: int) -> tuple[int, int]:
+    return ((k - 1) // 2, k // 2)
+
+
+def conv2d_reference(x, kernel, stride: int = 1, padding: str = "VALID"):
+    """Plain ``lax.conv``: x (B, H, W, Cin), kernel (kh, kw, Cin, Cout)."""
+    kh, kw = kernel.shape[:2]
+    pad = padding if padding == "VALID" else (_same_pads(kh), _same_pads(kw))
+    return lax.conv_general_dilated(x, kernel, (stride, stride), pad, dimension_numbers=DN)
+
+
+def conv2d(x, kernel, stride: int = 1, padding: str = "VALID"):
+    """The same conv as :func:`conv2d_reference`, as matmuls. x (B, H, W, Cin)."""
+    kh, kw, cin, cout = kernel.shape
+    b, h, w, _ = x.shape
+    if kh == kw == 1 and stride == 1:
+        return x @ kernel[0, 0]
+    if padding == "SAME" and stride == 1 and h * w <= 4 and kh == kw == 3:
+        return (x.reshape(b, h * w * cin) @ dense_same_matrix(kernel, h, w)).reshape(b, h, w, cout)
+    if padding == "SAME":
+        (t, bo), (l, r) = _same_pads(kh), _same_pads(kw)
+        x = jnp.pad(x, ((0, 0), (t, bo), (l, r), (0, 0)))
+        h, w = h + t + bo, w + l + r
+    ho, wo = (h - kh) // stride + 1, (w - kw) // stride + 1
+    if ho == 1 and wo == 1 and h == kh and w == kw:
+        return (x.reshape(b, kh * kw * cin) @ kernel.reshape(kh * kw * cin, cout)).reshape(b, 1, 1, cout)
+    cols = [x[:, i : i + stride * (ho - 1) + 1 : stride, j : j + stride * (wo - 1) + 1 : stride, :]
+            for i in range(kh) for j in range(kw)]
+    return jnp.concatenate(cols, axis=-1) @ kernel.reshape(kh * kw * cin, cout)
+
+
+def dense_same_matrix(kernel, h: int, w: int):
+    """The (h*w*Cin, h*w*Cout) matrix of a 3x3 SAME conv on an h x w grid.
+
+    Entry [(y', x', c), (y, x, o)] = kernel[y' - y + 1, x' - x + 1, c, o] (zero outside).
+    """
+    kh, kw, cin, cout = kernel.shape
+    rows = []
+    for yi in range(h):
+        for xi in range(w):
+            blocks = []
+            for yo in range(h):
+                for xo in range(w):
+                    dy, dx = yi - yo + kh // 2, xi - xo + kw // 2
+                    ok = 0 <= dy < kh and 0 <= dx < kw
+                    blocks.append(kernel[dy, dx] if ok else jnp.zeros((cin, cout), kernel.dtype))
+            rows.append(jnp.concatenate(blocks, axis=1))
+    return jnp.concatenate(rows, axis=0)
+
+
+def conv_transpose2x_reference(x, kernel):
+    """Plain transposed conv, 4x4 kernel, stride 2, output 2H x 2W.
+
+    The scatter definition (PyTorch ConvTranspose2d(k=4, s=2, p=1)):
+    out[o] = sum_i x[i] kernel[o + 1 - 2 i], written as a conv of the 2x-dilated input
+    with the flipped kernel.
+    """
+    return lax.conv_general_dilated(x, kernel[::-1, ::-1], (1, 1), ((2, 2), (2, 2)), lhs_dilation=(2, 2),
+                                    dimension_numbers=DN)
+
+
+def conv_transpose2x(x, kernel):
+    """:func:`conv_transpose2x_reference` as four sub-pixel phases in one batched dot.
+
+    Output pixel (2m + a, 2n + b) sums input pixels (m + a + d - 1, n + b + e - 1),
+    d, e in {0, 1}, with kernel taps (3 - a - 2d, 3 - b - 2e).
+    """
+    b, h, w, cin = x.shape
+    cout = kernel.shape[-1]
+    xp = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)))
+    patches, taps = [], []
+    for a in (0, 1):
+        for c in (0, 1):
+            patches.append(jnp.concatenate([xp[:, a + d : a + d + h, c + e : c + e + w, :]
+                                            for d in (0, 1) for e in (0, 1)], axis=-1))
+            taps.append(jnp.concatenate([kernel[3 - a - 2 * d, 3 - c - 2 * e] for d in (0, 1) for e in (0, 1)],
+                                        axis=0))
+    p = jnp.stack(patches).reshape(4, b * h * w, 4 * cin)  # (phase, pixels, 4 Cin)
+    y = jnp.einsum("pmk,pko->pmo", p, jnp.stack(taps))  # (phase, pixels, Cout)
+    y = y.reshape(2, 2, b, h, w, cout).transpose(2, 3, 0, 4, 1, 5)  # (B, H, a, W, c, Cout)
+    return y.reshape(b, 2 * h, 2 * w, cout)
+
+
+class Conv(nn.Module):
+    """A conv layer with params ``kernel`` (k, k, Cin, Cout) and ``bias`` (Cout,)."""
+
+    features: int
+    kernel_size: int
+    stride: int = 1
+    padding: str = "VALID"
+    fast: bool = True
+
+    @nn.compact
+    def __call__(self, x):
+        k = self.param("kernel", nn.initializers.lecun_normal(),
+                       (self.kernel_size, self.kernel_size, x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        f = conv2d if self.fast else conv2d_reference
+        return f(x, k, self.stride, self.padding) + bias
+
+
+class ConvTranspose2x(nn.Module):
+    """A 4x4 stride-2 transposed conv doubling H and W; params as :class:`Conv`."""
+
+    features: int
+    fast: bool = True
+
+    @nn.compact
+    def __call__(self, x):
+        k = self.param("kernel", nn.initializers.lecun_normal(), (4, 4, x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        f = conv_transpose2x if self.fast else conv_transpose2x_reference
+        return f(x, k) + bias
+
+
+def leaky_relu(x):
+    """LeakyReLU with slope 0.2 (Appendix A)."""
+    return jax.nn.leaky_relu(x, 0.2)
