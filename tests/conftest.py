@@ -1,5 +1,6 @@
 import os
 
+import jax
 import pytest
 
 from dreamjax.world import collect
@@ -9,9 +10,38 @@ SAMPLE = os.path.join(REPO, "data", "sample_robot")
 TINY = collect.CollectConfig(episodes=3, steps=6, seed=7, image_size=32, targets=("duck", "mug"))
 
 
+def pytest_configure(config):
+    # Reuse compiled programs across the many small trainings of the suite.
+    cache = os.path.join(config.rootpath, ".pytest_cache", "jax")
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
 @pytest.fixture(scope="session")
 def tiny_recording(tmp_path_factory):
     """A 3-episode, 6-step, 32x32 recording from the office (read-only for tests)."""
     root = str(tmp_path_factory.mktemp("rec") / "office")
     collect.collect(root, TINY, workers=1, progress=False)
     return root
+
+
+TINY_MODEL = ["model.state_channels=8", "model.encoder_channels=[4,8,8]", "model.decoder_channels=[8,8,4,3]",
+              "train.batch=4", "train.val_fraction=0.34"]
+
+
+def tiny_train_cfg(data, *extra):
+    from dreamjax import config as C
+    from dreamjax.dream import train
+
+    return C.apply_overrides(train.DreamConfig(data=data), TINY_MODEL + list(extra))
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_recording, tmp_path_factory):
+    """Two epochs of a tiny dreaming model on the tiny recording (read-only for tests)."""
+    from dreamjax.dream import train
+
+    run = str(tmp_path_factory.mktemp("runs") / "conv")
+    train.train(run, tiny_train_cfg(tiny_recording, "train.epochs=2"), progress=False)
+    return run

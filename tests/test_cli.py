@@ -1,3 +1,4 @@
+import json
 import os
 import subprocess
 import sys
@@ -8,7 +9,7 @@ import pytest
 from dreamjax.__main__ import build_parser, main
 from tests.conftest import SAMPLE
 
-STAGES = ["collect", "import-recording", "show"]
+STAGES = ["collect", "import-recording", "show", "train-model", "evaluate-model", "dream", "bench"]
 
 
 def test_every_stage_has_help():
@@ -48,3 +49,26 @@ def test_bad_input_is_an_error_message_not_a_traceback(tmp_path, capsys):
     assert "error: " in capsys.readouterr().err
     assert main(["collect", "--out", str(tmp_path / "o"), "--targets", "nosuchthing", "--quiet"]) == 2
     assert "unknown target 'nosuchthing'" in capsys.readouterr().err
+
+
+def test_evaluate_model_and_dream_on_a_trained_run(tiny_run, tmp_path, capsys):
+    out = str(tmp_path / "m.json")
+    assert main(["evaluate-model", "--model", tiny_run, "--json", out]) == 0
+    printed = capsys.readouterr().out
+    for key in ("D1", "D2", "recon_mse", "goal_precision", "goal_recall"):
+        assert key in printed
+    m = json.load(open(out))
+    assert m["D1"] > 0 and m["D2"] > 0 and 0 < m["recon_mse"] < 1 and m["evaluated_on"] == "the run's validation episodes"
+    png = str(tmp_path / "dreams.png")
+    assert main(["dream", "--model", tiny_run, "--out", png, "--steps", "4", "--rows", "2"]) == 0
+    img = cv2.imread(png)
+    assert img.shape[0] > 4 * 32 and img.shape[1] > 5 * 64
+
+
+def test_train_model_cli_errors(tmp_path, capsys):
+    assert main(["train-model", "--out", str(tmp_path / "r"), "--data", str(tmp_path / "none")]) == 2
+    assert "recording folder not found" in capsys.readouterr().err
+    assert main(["evaluate-model", "--model", str(tmp_path / "nothing")]) == 2
+    assert "config.json not found" in capsys.readouterr().err
+    assert main(["train-model", "--out", str(tmp_path / "r"), "--data", "x", "--set", "train.epoch=1"]) == 2
+    assert "unknown config field 'train.epoch'" in capsys.readouterr().err

@@ -6,6 +6,7 @@ Heavy imports happen inside each stage so that ``--help`` is instant.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 
@@ -46,6 +47,70 @@ def cmd_show(args):
 
     show.show_recording(args.recording, args.out, episodes=args.episodes, frames=args.frames, seed=args.seed)
     print(f"wrote {args.out}")
+
+
+def cmd_train_model(args):
+    from dreamjax import config as C
+    from dreamjax.dream import train
+
+    if args.resume and os.path.exists(os.path.join(args.out, "config.json")):
+        saved = train._read_json(os.path.join(args.out, "config.json"))["config"]
+        cfg = C.from_dict(train.DreamConfig, saved)
+        if args.overrides or args.data:
+            raise ValueError("--resume continues a run with its own config: give no --data or --set")
+    else:
+        if not args.data:
+            raise ValueError("--data is required for a new run")
+        cfg = C.apply_overrides(train.DreamConfig(data=args.data), args.overrides)
+    last = train.train(args.out, cfg, resume=args.resume, progress=not args.quiet)
+    print(f"{args.out}: trained {last.get('epoch', 0)} epochs; last val losses {last.get('val')}")
+
+
+def cmd_evaluate_model(args):
+    import json
+
+    from dreamjax import data
+    from dreamjax.dream import metrics, train
+
+    model, params, cfg = train.load_run(args.model)
+    root = args.data or cfg.data
+    rec = data.load(root)
+    run_config = train._read_json(os.path.join(args.model, "config.json"))
+    held, which = metrics.held_out(rec, cfg, run_config)
+    m = metrics.evaluate(model, params, held, seed=args.seed)
+    m.update({"model": args.model, "variant": cfg.model.variant, "data": root, "evaluated_on": which})
+    for k in ("D1", "D2", "recon_mse", "goal_precision", "goal_recall"):
+        v = m[k]
+        print(f"{k:>15}: {'n/a' if v is None else f'{v:.4f}'}")
+    print(f"{'':>15}  ({m['pairs']} pairs, {m['goal_frames']} goal frames, {which} of {root})")
+    if args.json:
+        data.write_json(args.json, m)
+        print(f"wrote {args.json}")
+
+
+def cmd_dream(args):
+    from dreamjax import data, draw
+    from dreamjax.dream import pictures, train
+
+    model, params, cfg = train.load_run(args.model)
+    rec = data.load(args.data or cfg.data)
+    img = pictures.dream_picture(model, params, rec, steps=args.steps, rows=args.rows, seed=args.seed)
+    draw.save(args.out, img)
+    print(f"wrote {args.out}")
+
+
+def cmd_bench(args):
+    from dreamjax import bench, data
+
+    if args.what == "train-model":
+        r = bench.bench_train_model(batch=args.batch, steps=args.steps, variant=args.variant, plain=not args.no_plain)
+        print(f"train step, {r['variant']} model, batch {r['batch']}: {r['fast_pairs_per_s']:.0f} pairs/s "
+              f"({r['fast_step_s'] * 1000:.0f} ms/step) in the matmul forms")
+        if "plain_step_s" in r:
+            print(f"  plain lax.conv forms: {r['plain_pairs_per_s']:.1f} pairs/s; matmul forms {r['speedup']:.1f}x faster")
+        print(f"  the paper's schedule (20 epochs x 5,000 actions) at this rate: {r['paper_schedule_s'] / 60:.1f} min")
+    if args.json:
+        data.write_json(args.json, r)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -91,16 +156,55 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=10, help="frames per strip")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_show)
+
+    p = sub.add_parser("train-model", help="train the dreaming model (VAE + transition + goal detector)",
+                       description="Train the dreaming model on a recording (paper Section 4, Appendix A).")
+    p.add_argument("--data", help="recording folder")
+    p.add_argument("--out", required=True, help="run folder, e.g. runs/conv")
+    p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="config overrides, e.g. model.variant=linear train.epochs=20 train.batch=64 seed=1")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run from its last checkpoint")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_train_model)
+
+    p = sub.add_parser("evaluate-model", help="D1, D2, reconstruction error, goal precision/recall",
+                       description="Model metrics on held-out pairs (paper Eq. 5, Table II).")
+    p.add_argument("--model", required=True, help="train-model run folder")
+    p.add_argument("--data", help="recording (default: the run's own; then its validation episodes are used)")
+    p.add_argument("--json", help="also write the metrics to this JSON file")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_evaluate_model)
+
+    p = sub.add_parser("dream", help="draw dreams: random starts, real vs dreamed, TSD decoders",
+                       description="Pictures of the dreaming model (paper Figs. 3, 4, 7).")
+    p.add_argument("--model", required=True, help="train-model run folder")
+    p.add_argument("--out", required=True, help="picture file, e.g. dreams.png")
+    p.add_argument("--data", help="recording for the real trajectory (default: the run's own)")
+    p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--rows", type=int, default=3, help="dreams from random starts")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_dream)
+
+    p = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)",
+                       description="Benchmarks; each compares forms measured in the same process.")
+    p.add_argument("what", choices=["train-model"])
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--steps", type=int, default=5)
+    p.add_argument("--variant", default="conv")
+    p.add_argument("--no-plain", action="store_true", help="skip the (slow) plain lax.conv measurement")
+    p.add_argument("--json", help="write the numbers to this JSON file")
+    p.set_defaults(func=cmd_bench)
     return parser
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     from dreamjax.data import RecordingError
+    from dreamjax.errors import StageError
 
     try:
         args.func(args)
-    except (RecordingError, ValueError, FileNotFoundError) as e:
+    except (RecordingError, StageError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -39,21 +39,21 @@ def _coerce(value, hint, name: str):
     raise ValueError(f"config field '{name}': {value!r} is not a valid {getattr(hint, '__name__', hint)}")
 
 
-def replace(cfg, path: str, value):
+def replace(cfg, path: str, value, _prefix: str = ""):
     """Return ``cfg`` with the dotted field ``path`` set to ``value`` (coerced)."""
     head, _, rest = path.partition(".")
     fields = {f.name: f for f in dataclasses.fields(cfg)}
     if head not in fields:
-        raise ValueError(f"unknown config field '{path}' (known here: {', '.join(fields)})")
+        raise ValueError(f"unknown config field '{_prefix}{path}' (known here: {', '.join(fields)})")
     hints = typing.get_type_hints(type(cfg))
     current = getattr(cfg, head)
     if rest:
         if not dataclasses.is_dataclass(current):
             raise ValueError(f"config field '{head}' has no sub-fields (asked for '{path}')")
-        return dataclasses.replace(cfg, **{head: replace(current, rest, value)})
+        return dataclasses.replace(cfg, **{head: replace(current, rest, value, f"{_prefix}{head}.")})
     if dataclasses.is_dataclass(current):
         raise ValueError(f"config field '{path}' is a group; set one of its fields, e.g. '{path}.<field>=...'")
-    return dataclasses.replace(cfg, **{head: _coerce(value, hints[head], path)})
+    return dataclasses.replace(cfg, **{head: _coerce(value, hints[head], _prefix + path)})
 
 
 def apply_overrides(cfg, overrides):

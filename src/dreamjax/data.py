@@ -240,9 +240,25 @@ class Recording:
         order = np.arange(n) if seed is None else np.random.default_rng(seed).permutation(n)
         stop = n - n % batch_size if drop_last else n
         for start in range(0, stop, batch_size):
-            idx = order[start : start + batch_size]
-            f = self.pair_frame[idx]
-            yield self.images[f], self.actions[idx], self.images[f + 1], self.goal[f + 1]
+            yield self.pairs(order[start : start + batch_size])
+
+    def target_batches(self, batch_size: int, seed: int = 0, drop_last: bool = False):
+        """Yield ``(target_id, batch)`` where every batch comes from one target (for
+        target-specific decoders); batch order shuffled with ``seed``."""
+        rng = np.random.default_rng(seed)
+        tid = self.target_id[self.pair_frame]
+        chunks = []
+        for t in np.unique(tid):
+            idx = rng.permutation(np.flatnonzero(tid == t))
+            stop = len(idx) - len(idx) % batch_size if drop_last else len(idx)
+            chunks += [(int(t), idx[s : s + batch_size]) for s in range(0, stop, batch_size)]
+        for j in rng.permutation(len(chunks)):
+            yield chunks[j][0], self.pairs(chunks[j][1])
+
+    def pairs(self, idx):
+        """The pairs at indices ``idx``: (I_t, a_t, I_t+1, goal_t+1)."""
+        f = self.pair_frame[idx]
+        return self.images[f], self.actions[idx], self.images[f + 1], self.goal[f + 1]
 
 
 def load(root: str) -> Recording:

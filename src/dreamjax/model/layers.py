@@ -7,8 +7,10 @@ far below its FLOP rate, so each layer computes the same maths as one matmul:
 * 1x1 conv: a per-position matmul;
 * kxk conv (VALID or SAME, any stride): im2col from k*k strided slices, then one dot;
 * 3x3 SAME conv on a grid of at most 2x2: exactly one dense map (H*W*Cin -> H*W*Cout);
-* 4x4 stride-2 transposed conv (output twice the input): four sub-pixel phases, each a
-  2x2 conv (four slices) done together as one batched dot.
+* 4x4 stride-2 transposed conv (output twice the input): one dot giving every tap's
+  contribution, then col2im (four phases of shifted adds, interleaved). Measured here
+  (batch 64, forward + backward) it beat both ``lax.conv_transpose`` and a sub-pixel
+  phase form on every decoder layer.
 
 ``*_reference`` are the plain ``lax`` forms; tests check both give the same output.
 """
@@ -85,25 +87,29 @@ def conv_transpose2x_reference(x, kernel):
 
 
 def conv_transpose2x(x, kernel):
-    """:func:`conv_transpose2x_reference` as four sub-pixel phases in one batched dot.
+    """:func:`conv_transpose2x_reference` as one matmul followed by col2im.
 
-    Output pixel (2m + a, 2n + b) sums input pixels (m + a + d - 1, n + b + e - 1),
-    d, e in {0, 1}, with kernel taps (3 - a - 2d, 3 - b - 2e).
+    Every input pixel i is multiplied once by all 16 taps, y[i, k] = x[i] kernel[k]
+    (one (B*H*W, Cin) x (Cin, 16*Cout) dot), then the taps are added into the output:
+    out[o] = sum over i, k with o + 1 = 2 i + k of y[i, k]. Taps of equal parity land
+    on the same output phase; each phase is a sum of four shifted planes, and the four
+    phases are interleaved into the 2H x 2W output.
     """
     b, h, w, cin = x.shape
     cout = kernel.shape[-1]
-    xp = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)))
-    patches, taps = [], []
-    for a in (0, 1):
+    y = (x.reshape(b * h * w, cin) @ kernel.transpose(2, 0, 1, 3).reshape(cin, 16 * cout))
+    y = y.reshape(b, h, w, 4, 4, cout)
+    phases = []
+    for r in (0, 1):  # parity of the padded output row index 2i + k
         for c in (0, 1):
-            patches.append(jnp.concatenate([xp[:, a + d : a + d + h, c + e : c + e + w, :]
-                                            for d in (0, 1) for e in (0, 1)], axis=-1))
-            taps.append(jnp.concatenate([kernel[3 - a - 2 * d, 3 - c - 2 * e] for d in (0, 1) for e in (0, 1)],
-                                        axis=0))
-    p = jnp.stack(patches).reshape(4, b * h * w, 4 * cin)  # (phase, pixels, 4 Cin)
-    y = jnp.einsum("pmk,pko->pmo", p, jnp.stack(taps))  # (phase, pixels, Cout)
-    y = y.reshape(2, 2, b, h, w, cout).transpose(2, 3, 0, 4, 1, 5)  # (B, H, a, W, c, Cout)
-    return y.reshape(b, 2 * h, 2 * w, cout)
+            acc = 0.0
+            for k1 in (r, r + 2):
+                for k2 in (c, c + 2):
+                    acc = acc + jnp.pad(y[:, :, :, k1, k2, :],
+                                        ((0, 0), (k1 // 2, 1 - k1 // 2), (k2 // 2, 1 - k2 // 2), (0, 0)))
+            phases.append(acc)  # (B, H+1, W+1, Cout)
+    out = jnp.stack(phases).reshape(2, 2, b, h + 1, w + 1, cout).transpose(2, 3, 0, 4, 1, 5)
+    return out.reshape(b, 2 * h + 2, 2 * w + 2, cout)[:, 1:-1, 1:-1, :]
 
 
 class Conv(nn.Module):

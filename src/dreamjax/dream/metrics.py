@@ -1,0 +1,82 @@
+"""Model metrics on held-out pairs (paper Section 6.2, Eq. 5; Table II).
+
+    D1 = mean_t ||f(s_t, a_t) - s_t+1||_1 / mean_t ||s_t - s_t+1||_1          # Eq. (5)
+    D2 = mean_t ||f(s_t, a_t) - s_t+1||_1 / mean_ij ||s_i - s_j||_1
+
+with s = Enc(I) = mu. D1 is taken as a ratio of means: the per-pair ratio explodes
+on pairs where the robot barely moved (a contact, tiny rotations), and the mean of
+such ratios says more about those few pairs than about the model. Plus the reconstruction error (per-pixel MSE in [0, 1] units)
+and the goal detector's precision and recall on the held-out frames (H(s) > 0.5).
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dreamjax import data
+from dreamjax.model.dreaming import DreamingModel
+
+
+def _l1(x, y):
+    return jnp.sum(jnp.abs(x - y), axis=tuple(range(1, x.ndim)))
+
+
+def pair_distances(model: DreamingModel, params, batch, target=None):
+    """For a batch (I_t, a_t, I_t+1, goal_t+1): per pair ||f - s_t+1||_1,
+    ||s_t - s_t+1||_1, the states s_t+1, the goal probabilities H(s_t+1) and the
+    reconstruction MSE of I_t+1 (NaN without a decoder)."""
+    i_t, a_t, i_t1, _ = batch
+    s_t, s_t1 = model.state(params, i_t), model.state(params, i_t1)
+    f = model.step(params, s_t, a_t)
+    if model.decoder is not None:
+        x = i_t1.astype(jnp.float32) / 255.0
+        mse = jnp.mean((model.decode(params, s_t1, target) - x) ** 2, axis=(1, 2, 3))
+    else:
+        mse = jnp.full(i_t.shape[:1], jnp.nan)
+    return _l1(f, s_t1), _l1(s_t, s_t1), s_t1, model.goal_prob(params, s_t1), mse
+
+
+def evaluate(model: DreamingModel, params, rec: data.Recording, batch: int = 256, seed: int = 0,
+             num_random_pairs: int = 20000) -> dict:
+    """The metrics dict (keys D1, D2, recon_mse, goal_precision, goal_recall, ...)."""
+    fn = jax.jit(lambda p, b, t: pair_distances(model, p, b, t))
+    tsd = model.cfg.variant == "tsd"
+    err, base, states, prob, mse, goal = [], [], [], [], [], []
+    if tsd:
+        batches = rec.target_batches(batch, seed=seed)
+    else:
+        batches = ((0, b) for b in rec.batches(batch, seed=None))
+    for target, b in batches:
+        out = [np.asarray(v) for v in fn(params, b, target)]
+        for lst, v in zip((err, base, states, prob, mse), out):
+            lst.append(v)
+        goal.append(b[3])
+    err, base, prob, mse, goal = (np.concatenate(v) for v in (err, base, prob, mse, goal))
+    states = np.concatenate(states).reshape(len(err), -1)
+    rng = np.random.default_rng(seed)
+    i, j = rng.integers(len(states), size=(2, num_random_pairs))
+    keep = i != j
+    spread = float(np.mean(np.abs(states[i[keep]] - states[j[keep]]).sum(1)))
+    pred = prob > 0.5
+    tp = int((pred & goal).sum())
+    return {
+        "D1": float(np.mean(err) / max(float(np.mean(base)), 1e-12)),
+        "D2": float(np.mean(err) / spread),
+        "recon_mse": None if np.isnan(mse).all() else float(np.mean(mse)),
+        "goal_precision": float(tp / pred.sum()) if pred.sum() else None,
+        "goal_recall": float(tp / goal.sum()) if goal.sum() else None,
+        "pairs": int(len(err)),
+        "goal_frames": int(goal.sum()),
+        "mean_state_distance": spread,
+    }
+
+
+def held_out(rec: data.Recording, cfg, run_config: dict) -> tuple[data.Recording, str]:
+    """The run's validation episodes when ``rec`` is its training recording, else all."""
+    if os.path.abspath(rec.root) == os.path.abspath(cfg.data) and run_config.get("val_episodes"):
+        return rec.subset(run_config["val_episodes"]), "the run's validation episodes"
+    return rec, "all episodes"

@@ -1,0 +1,343 @@
+"""Training the dreaming model (paper Section 4, Eqs. 1, 3, 4; Appendix A training).
+
+    L = L_VAE + lambda L_f,  lambda = 0.5                                   # Eq. (4)
+    L_VAE = ||Dec(s_t) - I_t||^2 + beta KL(N(mu, sigma) || N(0, 1)),  s_t ~ N(mu, sigma)   # Eq. (1)
+    L_f = ||f(s_t, a_t) - Enc(I_t+1)||^2 + ||Dec(f(s_t, a_t)) - I_t+1||^2   # Eq. (3)
+
+Squared errors are summed over pixels / state entries and averaged over the batch;
+pixels are in [0, 1]. The KL term is weighted by ``train.kl_weight`` (beta, default
+0.1): with beta = 1 the summed squared error in [0, 1] units amounts to a decoder
+noise of sigma = 0.71, far above the pixel spread, and measured here the state then
+carried only ~25 nats and decoded to blurs (recon MSE 0.0083 after 20 epochs on 5,000
+actions).
+The target Enc(I_t+1) is its mean mu, without gradient by default
+(``train.stop_grad_target``). The goal detector R is trained alongside on the goal
+labels of I_t+1, on both Enc(I_t+1) and f(s_t, a_t) (the states it will see in a
+dream), with a class-weighted logistic loss for the rare positives; its loss does
+not shape the state (stop-gradient). Variant ``standard_reward`` instead trains its
+CNN as the goal classifier and a transition with L2 on the frozen features;
+``imagenet`` does the same on the frozen features of a user-supplied CNN.
+
+Shell: a run folder with ``config.json``, ``metrics.json``, an Orbax checkpoint per
+epoch and ``state.json`` naming the last good one; ``--resume`` continues from it
+and ends with the same parameters as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from tqdm import tqdm
+
+from dreamjax.rng import make_key
+from dreamjax import config as C
+from dreamjax import data
+from dreamjax.errors import StageError
+from dreamjax.model import pretrained
+from dreamjax.model.dreaming import DreamingModel, ModelConfig, param_shapes
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 20
+    batch: int = 64
+    lr: float = 1e-3
+    lr_decay_every: int = 10  # epochs
+    lr_decay: float = 0.1
+    future_weight: float = 0.5  # lambda of Eq. (4)
+    kl_weight: float = 0.1  # beta on KL; 0.1 = a decoder noise sigma of ~0.22, the pixel std
+    stop_grad_target: bool = True
+    goal_pos_weight: float = 0.0  # 0: (1 - p) / p from the training goal fraction
+    val_fraction: float = 0.1
+
+
+@dataclasses.dataclass(frozen=True)
+class DreamConfig:
+    model: ModelConfig = ModelConfig()
+    train: TrainConfig = TrainConfig()
+    seed: int = 0
+    data: str = ""
+
+
+class TrainingError(StageError):
+    """Training cannot go on (NaN loss, bad run folder, bad checkpoint)."""
+
+
+# -- the pure core ------------------------------------------------------------------
+def _sse(x, y):
+    """Sum of squared errors over all but the batch axis, (B,)."""
+    return jnp.sum((x - y) ** 2, axis=tuple(range(1, x.ndim)))
+
+
+def _weighted_bce(logit, label, pos_weight):
+    label = label.astype(jnp.float32)
+    return jnp.mean(pos_weight * label * jax.nn.softplus(-logit) + (1 - label) * jax.nn.softplus(logit))
+
+
+def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_weight, target=None):
+    """Eq. (4) plus the goal detector's loss. ``batch`` = (I_t, a_t, I_t+1, goal_t+1)
+    with uint8 images (B, S, S, 3). Returns (loss, named losses)."""
+    i_t, a_t, i_t1, g_t1 = batch
+    x_t, x_t1 = i_t.astype(jnp.float32) / 255.0, i_t1.astype(jnp.float32) / 255.0
+    sg = jax.lax.stop_gradient
+    mu, log_var = model.encode(params, x_t)
+    mu1 = model.state(params, x_t1)
+    if tc.stop_grad_target:
+        mu1 = sg(mu1)
+    if not model.cfg.has_decoder:  # standard_reward, imagenet
+        f = model.step(params, sg(mu), a_t)
+        state = jnp.mean(_sse(f, sg(mu1)))
+        goal = _weighted_bce(model.goal_logit(params, mu1), g_t1, pos_weight) + \
+            _weighted_bce(model.goal_logit(params, sg(f)), g_t1, pos_weight)
+        loss = goal + tc.future_weight * state
+        return loss, {"loss": loss, "state": state, "goal": goal}
+    s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
+    f = model.step(params, s, a_t)
+    b = x_t.shape[0]
+    both = model.decode(params, jnp.concatenate([s, f]), target)  # one decoder pass for both
+    recon = jnp.mean(_sse(both[:b], x_t))
+    future_recon = jnp.mean(_sse(both[b:], x_t1))
+    kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=tuple(range(1, mu.ndim))))  # Eq. (1)
+    state = jnp.mean(_sse(f, mu1))
+    goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
+        _weighted_bce(model.goal_logit(params, sg(f)), g_t1, pos_weight)
+    loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + goal
+    return loss, {"loss": loss, "recon": recon, "kl": kl, "state": state, "future_recon": future_recon,
+                  "goal": goal}
+
+
+def make_optimizer(tc: TrainConfig, steps_per_epoch: int):
+    """Adam with lr x lr_decay every lr_decay_every epochs (Appendix A)."""
+    schedule = optax.exponential_decay(tc.lr, tc.lr_decay_every * steps_per_epoch, tc.lr_decay, staircase=True)
+    return optax.adam(schedule), schedule
+
+
+def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
+    """Jitted (train_step, eval_step)."""
+
+    def train_step(params, opt_state, key, batch, pos_weight, target):
+        (_, metrics), grads = jax.value_and_grad(
+            lambda p: joint_loss(model, tc, p, key, batch, pos_weight, target), has_aux=True)(params)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, metrics
+
+    def eval_step(params, key, batch, pos_weight, target):
+        return joint_loss(model, tc, params, key, batch, pos_weight, target)[1]
+
+    return jax.jit(train_step), jax.jit(eval_step)
+
+
+# -- the shell: run folders and checkpoints -----------------------------------------
+def _checkpointer():
+    import orbax.checkpoint as ocp
+
+    return ocp.StandardCheckpointer()
+
+
+def save_checkpoint(run: str, epoch: int, params, opt_state) -> str:
+    """Write ``checkpoints/epoch_NNNN/{params,opt_state}`` (Orbax, atomic per item)."""
+    path = os.path.abspath(os.path.join(run, "checkpoints", f"epoch_{epoch:04d}"))
+    if os.path.exists(path):
+        shutil.rmtree(path)
+    ckpt = _checkpointer()
+    for name, tree in (("params", params), ("opt_state", opt_state)):
+        ckpt.save(os.path.join(path, name), tree)
+        ckpt.wait_until_finished()
+    return path
+
+
+def _short(e: Exception) -> str:
+    text = f"{type(e).__name__}: {e}"
+    return text if len(text) < 300 else text[:300] + " ..."
+
+
+def restore_checkpoint(path: str, params_like, opt_state_like=None):
+    """Restore ``{"params"[, "opt_state"]}`` shaped like the given trees, with clear
+    errors for a missing, corrupt or foreign checkpoint."""
+    import orbax.checkpoint as ocp
+
+    ppath = os.path.join(os.path.abspath(path), "params")
+    if not os.path.isdir(ppath):
+        raise TrainingError(f"checkpoint not found: {ppath}")
+    ckpt = _checkpointer()
+    try:
+        tree = ckpt.metadata(ppath)
+        tree = getattr(tree, "item_metadata", tree)
+        tree = getattr(tree, "tree", tree)
+        stored = param_shapes(jax.tree_util.tree_map(lambda m: np.zeros(m.shape, np.int8), tree,
+                                                     is_leaf=lambda m: hasattr(m, "shape")))
+    except Exception as e:  # orbax raises many types for unreadable folders
+        raise TrainingError(f"{path}: unreadable checkpoint ({_short(e)})") from None
+    expected = param_shapes(params_like)
+    if stored != expected:
+        missing = sorted(set(expected) - set(stored))
+        extra = sorted(set(stored) - set(expected))
+        wrong = sorted(k for k in set(expected) & set(stored) if expected[k] != stored[k])
+        parts = []
+        if missing:
+            parts.append(f"missing {missing[:3]}")
+        if extra:
+            parts.append(f"unexpected {extra[:3]}")
+        if wrong:
+            parts.append("shape of " + ", ".join(f"{k} is {stored[k]}, expected {expected[k]}" for k in wrong[:3]))
+        raise TrainingError(f"{path}: checkpoint is from another architecture: " + "; ".join(parts))
+    out = {}
+    items = [("params", params_like)] + ([("opt_state", opt_state_like)] if opt_state_like is not None else [])
+    for name, like in items:
+        abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
+        try:
+            out[name] = ckpt.restore(os.path.join(os.path.abspath(path), name), abstract)
+        except Exception as e:
+            raise TrainingError(f"{path}: could not restore {name} ({_short(e)})") from None
+    for leaf in jax.tree_util.tree_leaves(out["params"]):
+        if not np.isfinite(np.asarray(leaf)).all():
+            raise TrainingError(f"{path}: checkpoint holds NaN or inf parameters")
+    return out
+
+
+def _read_json(path: str):
+    with open(path) as f:
+        return json.load(f)
+
+
+def load_run(run: str):
+    """(model, params, config) of a trained run folder, from its last good checkpoint."""
+    cfg_path, state_path = os.path.join(run, "config.json"), os.path.join(run, "state.json")
+    for p in (cfg_path, state_path):
+        if not os.path.isfile(p):
+            raise TrainingError(f"{p} not found: is {run} a train-model output folder (and did it finish an epoch)?")
+    try:
+        cfg = C.from_dict(DreamConfig, _read_json(cfg_path)["config"])
+        state = _read_json(state_path)
+    except (ValueError, KeyError, TypeError) as e:
+        raise TrainingError(f"{run}: unreadable run files ({e})") from None
+    model = DreamingModel(cfg.model)
+    params_like = jax.eval_shape(model.init, make_key(0))
+    params = restore_checkpoint(os.path.join(run, state["checkpoint"]), params_like)["params"]
+    return model, params, cfg
+
+
+def _batches(rec: data.Recording, cfg: DreamConfig, epoch: int, drop_last: bool):
+    """(target, batch) pairs for one epoch; tsd batches hold a single target each."""
+    seed = int(np.random.SeedSequence([cfg.seed, epoch]).generate_state(1)[0])
+    if cfg.model.variant == "tsd":
+        yield from rec.target_batches(cfg.train.batch, seed=seed, drop_last=drop_last)
+    else:
+        for b in rec.batches(cfg.train.batch, seed=seed, drop_last=drop_last):
+            yield 0, b
+
+
+def _mean(ms):
+    return {k: float(np.mean([m[k] for m in ms])) for k in ms[0]} if ms else {}
+
+
+def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
+    """Fill data-dependent fields (image size, target count) and check the recording fits."""
+    size = rec.image_size
+    if size[0] != size[1]:
+        raise TrainingError(f"{rec.root}: images are {size[1]}x{size[0]}; the model needs square frames")
+    model = cfg.model
+    if model.image_size != size[0]:
+        model = dataclasses.replace(model, image_size=size[0])
+    if model.variant == "imagenet":
+        params, _, _, _ = pretrained.load_features(model.features)
+        channels = params[f"conv_{len(params) - 1}"]["kernel"].shape[-1]
+        model = dataclasses.replace(model, state_channels=int(channels))
+    if model.variant == "tsd":
+        names = rec.manifest.get("target_names")
+        if not names or (rec.target_id < 0).any():
+            raise TrainingError(f"{rec.root}: the tsd model needs target ids (target_names and target_id)")
+        model = dataclasses.replace(model, num_targets=len(names))
+    return dataclasses.replace(cfg, model=model)
+
+
+def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = True) -> dict:
+    """Train the dreaming model on ``cfg.data`` into the folder ``run``; returns the
+    metrics of the last epoch."""
+    state_path = os.path.join(run, "state.json")
+    if os.path.exists(state_path) and not resume:
+        raise TrainingError(f"{run} already holds a run; pass --resume to continue it, or choose another --out")
+    rec = data.load(cfg.data)
+    train_rec, val_rec = rec.split(cfg.train.val_fraction, seed=cfg.seed)
+    if train_rec.num_pairs < cfg.train.batch:
+        raise TrainingError(f"{cfg.data}: {train_rec.num_pairs} training pairs is fewer than train.batch="
+                            f"{cfg.train.batch}")
+    cfg = prepare(cfg, rec)
+    model = DreamingModel(cfg.model)
+    steps_per_epoch = sum(1 for _ in _batches(train_rec, cfg, 0, drop_last=True))
+    optimizer, schedule = make_optimizer(cfg.train, steps_per_epoch)
+    train_step, eval_step = make_steps(model, cfg.train, optimizer)
+    key = make_key(cfg.seed)
+    params = model.init(jax.random.fold_in(key, -1 & 0x7FFFFFFF))
+    opt_state = optimizer.init(params)
+    p = float(train_rec.goal.mean())
+    pos_weight = cfg.train.goal_pos_weight or float(np.clip((1 - p) / max(p, 1e-6), 1.0, 100.0))
+
+    start, history = 0, []
+    if resume and os.path.exists(state_path):
+        saved = C.from_dict(DreamConfig, _read_json(os.path.join(run, "config.json"))["config"])
+        if saved != cfg:
+            raise TrainingError(f"{run}: --resume with a different config than the run's config.json")
+        state = _read_json(state_path)
+        restored = restore_checkpoint(os.path.join(run, state["checkpoint"]), params, opt_state)
+        params, opt_state, start = restored["params"], restored["opt_state"], state["epoch"]
+        history = _read_json(os.path.join(run, "metrics.json"))["epochs"][:start]
+    else:
+        os.makedirs(run, exist_ok=True)
+        data.write_json(os.path.join(run, "config.json"), {
+            "config": C.to_dict(cfg), "param_shapes": {k: list(v) for k, v in param_shapes(params).items()},
+            "pos_weight": pos_weight, "train_episodes": train_rec.episodes.tolist(),
+            "val_episodes": val_rec.episodes.tolist()})
+
+    for epoch in range(start, cfg.train.epochs):
+        t0, ms = time.perf_counter(), []
+        bar = tqdm(_batches(train_rec, cfg, epoch, drop_last=True), total=steps_per_epoch, disable=not progress,
+                   desc=f"epoch {epoch + 1}/{cfg.train.epochs}", unit="batch", dynamic_ncols=True)
+        for step, (target, batch) in enumerate(bar):
+            k = jax.random.fold_in(jax.random.fold_in(key, epoch), step)
+            params_new, opt_state_new, m = train_step(params, opt_state, k, batch, pos_weight, target)
+            m = {name: float(v) for name, v in m.items()}
+            if not math.isfinite(m["loss"]):
+                bar.close()
+                last = f"epoch {history[-1]['epoch']}" if history else "none yet"
+                raise TrainingError(
+                    f"loss became {m['loss']} at epoch {epoch + 1}, step {step + 1}; stopped. The last good "
+                    f"checkpoint ({last}) is kept in {run}; try a lower train.lr")
+            params, opt_state = params_new, opt_state_new
+            ms.append(m)
+            bar.set_postfix({n: f"{v:.3g}" for n, v in m.items()}, refresh=False)
+        train_s = time.perf_counter() - t0
+        val = [eval_step(params, jax.random.fold_in(key, 10**6 + i), b, pos_weight, t)
+               for i, (t, b) in enumerate(_batches(val_rec, cfg, 0, drop_last=False))] if val_rec.num_pairs else []
+        entry = {"epoch": epoch + 1, "lr": float(schedule((epoch + 1) * steps_per_epoch - 1)),
+                 "train": _mean(ms), "val": _mean([{n: float(v) for n, v in m.items()} for m in val]),
+                 "train_s": train_s, "pairs_per_s": steps_per_epoch * cfg.train.batch / train_s}
+        history.append(entry)
+        ckpt = save_checkpoint(run, epoch + 1, params, opt_state)
+        data.write_json(os.path.join(run, "metrics.json"), {"epochs": history})
+        data.write_json(state_path, {"epoch": epoch + 1, "checkpoint": os.path.relpath(ckpt, run)})
+        _prune_checkpoints(run, keep=os.path.basename(ckpt))
+        if progress:
+            v = entry["val"].get("loss")
+            tqdm.write(f"epoch {epoch + 1}: train loss {entry['train']['loss']:.4g}"
+                       + (f", val loss {v:.4g}" if v is not None else "")
+                       + f", {entry['pairs_per_s']:.0f} pairs/s")
+    return history[-1] if history else {}
+
+
+def _prune_checkpoints(run: str, keep: str, n: int = 2):
+    """Keep the newest ``n`` epoch checkpoints (the one in state.json among them)."""
+    folder = os.path.join(run, "checkpoints")
+    names = sorted(d for d in os.listdir(folder) if d.startswith("epoch_"))
+    for d in names[:-n]:
+        if d != keep:
+            shutil.rmtree(os.path.join(folder, d), ignore_errors=True)

@@ -1,0 +1,291 @@
+"""The dreaming model (paper Section 4, Appendix A): Enc, Dec, G(a) + F, R.
+
+The model is four flax.linen modules with pure ``apply`` functions, held together by
+:class:`DreamingModel`; its parameters are one pytree
+``{"encoder", "decoder", "transition", "reward"}``. States are ``(B, G, G, C)`` for the
+convolutional variants and ``(B, Z)`` for ``linear``.
+
+Choices where the paper is silent, each a config field:
+
+* ``decoder_channels``: Appendix A lists "5 transposed convolutional layers" but four
+  widths (128, 64, 32, 3); from a 2x2 state five 2x upsamplings reach 64x64, so the
+  default is (256, 128, 64, 32, 3), mirroring the encoder.
+* ``transition_out``: Appendix A puts a LeakyReLU after every layer of F, the last too;
+  the state it must regress is a Gaussian code (mostly in [-3, 3], negative half the
+  time), and a LeakyReLU would squash every negative target by 5x, so the default is a
+  linear last layer ("leaky_relu" restores the paper's reading).
+* the encoder's second head outputs log sigma^2 (unconstrained), sigma = exp(h / 2).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from dreamjax import actions as A
+from dreamjax.model import pretrained
+from dreamjax.model.layers import Conv, ConvTranspose2x, leaky_relu
+
+VARIANTS = ("conv", "linear", "tsd", "standard_reward", "imagenet")
+ACTION_REPS = ("conv", "spatial", "linear")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """Architecture. ``variant``: conv (the paper's), linear (vector latent, World
+    Models), tsd (target-specific decoders, Fig. 8), standard_reward (goal-classifier
+    CNN features as the state, no decoder), imagenet (frozen features of a pretrained
+    CNN read from ``features``, an .npz; see model/pretrained.py). ``grid``: representation size (Table X);
+    ``image_size``: input size (Table IX); ``action_rep``: Table XII."""
+
+    variant: str = "conv"
+    image_size: int = 64
+    grid: int = 2
+    state_channels: int = 256
+    latent_dim: int = 1024
+    encoder_channels: tuple[int, ...] = (32, 64, 128, 256)
+    decoder_channels: tuple[int, ...] = (256, 128, 64, 32, 3)
+    action_rep: str = "conv"
+    transition_out: str = "linear"
+    num_targets: int = 1
+    features: str = ""
+    fast: bool = True
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise ValueError(f"model.variant must be one of {VARIANTS}, got {self.variant!r}")
+        if self.action_rep not in ACTION_REPS:
+            raise ValueError(f"model.action_rep must be one of {ACTION_REPS}, got {self.action_rep!r}")
+        if self.transition_out not in ("linear", "leaky_relu"):
+            raise ValueError(f"model.transition_out must be 'linear' or 'leaky_relu', got {self.transition_out!r}")
+        encoder_plan(self)  # raises on sizes that do not fit
+        decoder_plan(self)
+
+    @property
+    def has_decoder(self) -> bool:
+        return self.variant not in ("standard_reward", "imagenet")
+
+    @property
+    def vector_state(self) -> bool:
+        return self.variant == "linear"
+
+    def state_shape(self) -> tuple[int, ...]:
+        return (self.latent_dim,) if self.vector_state else (self.grid, self.grid, self.state_channels)
+
+
+def encoder_plan(cfg: ModelConfig) -> list[tuple[int, int, int]]:
+    """(kernel, stride, channels) of the encoder trunk for ``cfg.image_size`` -> grid.
+
+    4x4 stride-2 VALID convs (Appendix A) while the next size stays >= grid (64 -> 31
+    -> 14 -> 6 -> 2, and 32, 128, 256 also land on 2), then, if needed, one VALID conv
+    with kernel size - grid + 1 to land exactly on the grid.
+    """
+    size, plan, i = cfg.image_size, [], 0
+    while (size - 4) // 2 + 1 >= cfg.grid and (size - 4) // 2 + 1 >= 1:
+        ch = cfg.encoder_channels[min(i, len(cfg.encoder_channels) - 1)]
+        plan.append((4, 2, ch))
+        size, i = (size - 4) // 2 + 1, i + 1
+    if not plan:
+        raise ValueError(f"model.image_size {cfg.image_size} is too small for grid {cfg.grid}")
+    if size != cfg.grid:
+        plan.append((size - cfg.grid + 1, 1, cfg.encoder_channels[-1]))
+    return plan
+
+
+def decoder_plan(cfg: ModelConfig) -> tuple[int, ...]:
+    """Channels of the 2x transposed convs from grid up to image_size."""
+    size, n = cfg.grid, 0
+    while size < cfg.image_size:
+        size, n = size * 2, n + 1
+    if size != cfg.image_size:
+        raise ValueError(f"model.image_size {cfg.image_size} is not grid {cfg.grid} times a power of two")
+    ch = tuple(cfg.decoder_channels)
+    if n > len(ch):
+        ch = (ch[0],) * (n - len(ch)) + ch
+    return ch[len(ch) - n :]
+
+
+def to_float_image(images):
+    """uint8 (B, H, W, 3) -> float32 in [0, 1]."""
+    return images.astype(jnp.float32) / 255.0
+
+
+class Encoder(nn.Module):
+    """Enc: image (B, S, S, 3) float -> (mu, log sigma^2), each of the state shape.
+
+    Each layer runs in the faster of its two forms as measured here (batch 64,
+    forward + backward): im2col matmuls, except a stride-2 conv on a large map with
+    32 or more input channels (31x31x32 at 64x64 input), where ``lax.conv`` was faster
+    (28 vs 44 ms).
+    """
+
+    cfg: ModelConfig
+
+    @nn.compact
+    def __call__(self, x):
+        cfg = self.cfg
+        for i, (k, s, ch) in enumerate(encoder_plan(cfg)):
+            fast = cfg.fast and not (s == 2 and x.shape[1] > 16 and x.shape[-1] >= 32)
+            x = nn.relu(Conv(ch, k, s, fast=fast, name=f"conv_{i}")(x))
+        if cfg.variant == "standard_reward":  # deterministic CNN features
+            return x, jnp.full_like(x, -jnp.inf)
+        if cfg.vector_state:
+            x = x.reshape(x.shape[0], -1)
+            return nn.Dense(cfg.latent_dim, name="mu")(x), nn.Dense(cfg.latent_dim, name="log_var")(x)
+        mu = Conv(cfg.state_channels, 1, fast=cfg.fast, name="mu")(x)
+        return mu, Conv(cfg.state_channels, 1, fast=cfg.fast, name="log_var")(x)
+
+
+class Decoder(nn.Module):
+    """Dec: state -> image (B, S, S, 3) in [0, 1]: 3x3 conv 256 + ReLU, then 2x
+    transposed convs with ReLU between and a sigmoid at the end."""
+
+    cfg: ModelConfig
+
+    @nn.compact
+    def __call__(self, s):
+        cfg = self.cfg
+        if cfg.vector_state:
+            s = nn.Dense(cfg.grid * cfg.grid * cfg.encoder_channels[-1], name="fc")(s)
+            s = nn.relu(s).reshape(s.shape[0], cfg.grid, cfg.grid, cfg.encoder_channels[-1])
+        x = nn.relu(Conv(256, 3, padding="SAME", fast=cfg.fast, name="conv_0")(s))
+        chans = decoder_plan(cfg)
+        for i, ch in enumerate(chans):
+            x = ConvTranspose2x(ch, fast=cfg.fast, name=f"deconv_{i}")(x)
+            x = nn.relu(x) if i < len(chans) - 1 else nn.sigmoid(x)
+        return x
+
+
+class Transition(nn.Module):
+    """f(s, a) = F([s, G(a)]) (Eqs. 2-3); ``a`` in physical units, scaled to [-1, 1]."""
+
+    cfg: ModelConfig
+
+    @nn.compact
+    def __call__(self, s, a):
+        cfg = self.cfg
+        u = A.to_unit(a).astype(jnp.float32)
+        g = leaky_relu(nn.Dense(64, name="action_fc_0")(u))
+        g = leaky_relu(nn.Dense(128, name="action_fc_1")(g))
+        if cfg.vector_state:
+            h = jnp.concatenate([s, g], axis=-1)
+            h = leaky_relu(nn.Dense(1024, name="fc_0")(h))
+            h = leaky_relu(nn.Dense(1024, name="fc_1")(h))
+            out = nn.Dense(cfg.latent_dim, name="fc_2")(h)
+            return leaky_relu(out) if cfg.transition_out == "leaky_relu" else out
+        b, gr = s.shape[0], cfg.grid
+        if cfg.action_rep == "linear":  # Table XII (i): 32-d vector at every position
+            g = nn.Dense(32, name="action_fc_2")(g)
+            g = jnp.broadcast_to(g[:, None, None, :], (b, gr, gr, 32))
+        else:  # depool: fc to G*G*32, reshape (Table XII (ii) 'spatial' stops here)
+            if gr != 2:
+                g = leaky_relu(nn.Dense(gr * gr * 32, name="action_fc_2")(g))
+            g = g.reshape(b, gr, gr, 32)
+            if cfg.action_rep == "conv":
+                g = leaky_relu(Conv(32, 3, padding="SAME", fast=cfg.fast, name="action_conv_0")(g))
+                g = leaky_relu(Conv(64, 1, fast=cfg.fast, name="action_conv_1")(g))
+        h = jnp.concatenate([s, g], axis=-1)
+        h = leaky_relu(Conv(512, 3, padding="SAME", fast=cfg.fast, name="conv_0")(h))
+        h = leaky_relu(Conv(512, 1, fast=cfg.fast, name="conv_1")(h))
+        h = leaky_relu(Conv(256, 3, padding="SAME", fast=cfg.fast, name="conv_2")(h))
+        out = Conv(s.shape[-1], 1, fast=cfg.fast, name="conv_3")(h)
+        return leaky_relu(out) if cfg.transition_out == "leaky_relu" else out
+
+
+class Reward(nn.Module):
+    """R / H: state -> goal logit (B,): 2x2 conv 32 + ReLU, 1x1 conv 1 (Appendix A);
+    the sigmoid of the logit is the goal probability. On grids larger than 2x2 the
+    per-position logits are averaged."""
+
+    cfg: ModelConfig
+
+    @nn.compact
+    def __call__(self, s):
+        cfg = self.cfg
+        if s.ndim == 2:
+            h = nn.relu(nn.Dense(32, name="fc_0")(s))
+            return nn.Dense(1, name="fc_1")(h)[:, 0]
+        k = min(2, s.shape[1])
+        h = nn.relu(Conv(32, k, fast=cfg.fast, name="conv_0")(s))
+        return Conv(1, 1, fast=cfg.fast, name="conv_1")(h).mean(axis=(1, 2, 3))
+
+
+class DreamingModel:
+    """The four modules and their pure functions of ``params``.
+
+    ``params["decoder"]`` has a leading target axis (size num_targets) for ``tsd``.
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        self.cfg = cfg
+        self.encoder, self.transition, self.reward = Encoder(cfg), Transition(cfg), Reward(cfg)
+        self.decoder = Decoder(cfg) if cfg.has_decoder else None
+        self.features = pretrained.load_features(cfg.features) if cfg.variant == "imagenet" else None
+
+    def init(self, key) -> dict:
+        """Fresh parameters (jitted: op-by-op initialisation of 6 M parameters is slow)."""
+        return jax.jit(self._init)(key)
+
+    def _init(self, key) -> dict:
+        cfg = self.cfg
+        k1, k2, k3, k4 = jax.random.split(key, 4)
+        img = jnp.zeros((1, cfg.image_size, cfg.image_size, 3), jnp.float32)
+        s = jnp.zeros((1, *cfg.state_shape()), jnp.float32)
+        params = {
+            "encoder": self.features[0] if self.features else self.encoder.init(k1, img)["params"],
+            "transition": self.transition.init(k2, s, jnp.zeros((1, 3), jnp.float32))["params"],
+            "reward": self.reward.init(k3, s)["params"],
+        }
+        if cfg.variant == "tsd":
+            keys = jax.random.split(k4, cfg.num_targets)
+            params["decoder"] = jax.vmap(lambda k: self.decoder.init(k, s)["params"])(keys)
+        elif self.decoder is not None:
+            params["decoder"] = self.decoder.init(k4, s)["params"]
+        return params
+
+    def encode(self, params, images):
+        """uint8 or float images (B, S, S, 3) -> (mu, log_var) of the state shape."""
+        x = to_float_image(images) if images.dtype == jnp.uint8 else images
+        if self.features:
+            _, strides, mean, std = self.features
+            s = pretrained.extract(params["encoder"], strides, mean, std, x, self.cfg.grid)
+            return s, jnp.full_like(s, -jnp.inf)
+        return self.encoder.apply({"params": params["encoder"]}, x)
+
+    def state(self, params, images):
+        """s = mu, the state after training (Section 4.1)."""
+        return self.encode(params, images)[0]
+
+    def decode(self, params, s, target=None):
+        """Dec(s) in [0, 1]; for tsd ``target`` (an int, traced or not) picks the decoder."""
+        p = params["decoder"]
+        if self.cfg.variant == "tsd":
+            if target is None:
+                raise ValueError("the tsd model needs a target index to decode")
+            p = jax.tree_util.tree_map(lambda x: x[target], p)
+        return self.decoder.apply({"params": p}, s)
+
+    def decode_all_targets(self, params, s):
+        """tsd: every target's decoding of s, (K, B, S, S, 3) (paper Fig. 7)."""
+        return jax.vmap(lambda p: self.decoder.apply({"params": p}, s))(params["decoder"])
+
+    def step(self, params, s, a):
+        """f(s, a): (B, *state), (B, 3) physical actions -> next state."""
+        return self.transition.apply({"params": params["transition"]}, s, a)
+
+    def goal_logit(self, params, s):
+        return self.reward.apply({"params": params["reward"]}, s)
+
+    def goal_prob(self, params, s):
+        """H(s): the goal probability (B,)."""
+        return jax.nn.sigmoid(self.goal_logit(params, s))
+
+
+def param_shapes(params) -> dict:
+    """Flat ``{'encoder/conv_0/kernel': shape}`` of a params pytree (for fingerprints)."""
+    flat = jax.tree_util.tree_flatten_with_path(params)[0]
+    return {"/".join(str(getattr(k, "key", k)) for k in path): tuple(int(d) for d in leaf.shape)
+            for path, leaf in flat}

@@ -1,0 +1,121 @@
+import json
+import os
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dreamjax import config as C
+from dreamjax.dream import train
+from dreamjax.model.dreaming import param_shapes
+
+from tests.conftest import tiny_train_cfg as tiny_cfg
+
+
+def final_params(run):
+    return train.load_run(run)[1]
+
+
+@pytest.fixture()
+def trained(tiny_run):
+    return tiny_run
+
+
+def test_run_folder_holds_config_metrics_and_checkpoints(trained):
+    cfg = json.load(open(os.path.join(trained, "config.json")))
+    assert cfg["config"]["model"]["image_size"] == 32  # taken from the recording
+    metrics = json.load(open(os.path.join(trained, "metrics.json")))["epochs"]
+    assert [e["epoch"] for e in metrics] == [1, 2]
+    for key in ("loss", "recon", "kl", "state", "future_recon", "goal"):
+        assert np.isfinite(metrics[-1]["train"][key]) and np.isfinite(metrics[-1]["val"][key])
+    assert json.load(open(os.path.join(trained, "state.json")))["checkpoint"] == "checkpoints/epoch_0002"
+    model, params, _ = train.load_run(trained)
+    assert param_shapes(params)["encoder/mu/kernel"] == (1, 1, 8, 8)
+
+
+def test_loss_falls_on_a_tiny_recording(tiny_recording, tmp_path):
+    run = str(tmp_path / "falls")
+    train.train(run, tiny_cfg(tiny_recording, "train.epochs=10", "train.lr=0.005"), progress=False)
+    epochs = json.load(open(os.path.join(run, "metrics.json")))["epochs"]
+    first, last = epochs[0]["train"], epochs[-1]["train"]
+    assert last["loss"] < 0.7 * first["loss"]
+    assert last["recon"] < first["recon"]
+
+
+def test_resume_equals_an_uninterrupted_run(trained, tiny_recording, tmp_path, monkeypatch):
+    run = str(tmp_path / "resumed")
+    real_prune = train._prune_checkpoints
+
+    def interrupt(*args, **kw):
+        real_prune(*args, **kw)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train, "_prune_checkpoints", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        train.train(run, tiny_cfg(tiny_recording, "train.epochs=2"), progress=False)
+    assert json.load(open(os.path.join(run, "state.json")))["epoch"] == 1
+    monkeypatch.setattr(train, "_prune_checkpoints", real_prune)
+    with pytest.raises(train.TrainingError, match="already holds a run; pass --resume"):
+        train.train(run, tiny_cfg(tiny_recording, "train.epochs=2"), progress=False)
+    train.train(run, tiny_cfg(tiny_recording, "train.epochs=2"), resume=True, progress=False)
+    a, b = final_params(trained), final_params(run)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        assert np.array_equal(np.asarray(x), np.asarray(y))
+    with pytest.raises(train.TrainingError, match="different config"):
+        train.train(run, tiny_cfg(tiny_recording, "train.epochs=2", "train.lr=0.5"), resume=True, progress=False)
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(trained, tmp_path, monkeypatch):
+    run = str(tmp_path / "nan")
+    shutil.copytree(trained, run)
+    cfg = train.C.from_dict(train.DreamConfig, json.load(open(os.path.join(run, "config.json")))["config"])
+    cfg = C.replace(cfg, "train.epochs", 3)
+    data_cfg = json.load(open(os.path.join(run, "config.json")))
+    data_cfg["config"] = C.to_dict(cfg)
+    train.data.write_json(os.path.join(run, "config.json"), data_cfg)
+    real = train.joint_loss
+
+    def nan_loss(*args, **kw):
+        loss, m = real(*args, **kw)
+        return loss * jnp.nan, {**m, "loss": loss * jnp.nan}
+
+    monkeypatch.setattr(train, "joint_loss", nan_loss)
+    with pytest.raises(train.TrainingError, match=r"loss became nan at epoch 3, step 1.*last good checkpoint "
+                                                  r"\(epoch 2\)"):
+        train.train(run, cfg, resume=True, progress=False)
+    assert json.load(open(os.path.join(run, "state.json")))["epoch"] == 2
+    good = final_params(run)  # still loads
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(good))
+
+
+def test_bad_checkpoints_are_clear_errors(trained, tiny_recording, tmp_path):
+    with pytest.raises(train.TrainingError, match="config.json not found"):
+        train.load_run(str(tmp_path / "nothing"))
+    # Missing checkpoint folder.
+    run = str(tmp_path / "missing")
+    shutil.copytree(trained, run)
+    shutil.rmtree(os.path.join(run, "checkpoints", "epoch_0002"))
+    with pytest.raises(train.TrainingError, match="checkpoint not found"):
+        train.load_run(run)
+    # Corrupt files.
+    run = str(tmp_path / "corrupt")
+    shutil.copytree(trained, run)
+    for root, _, files in os.walk(os.path.join(run, "checkpoints", "epoch_0002", "params")):
+        for f in files:
+            with open(os.path.join(root, f), "wb") as fh:
+                fh.write(b"\x00garbage")
+    with pytest.raises(train.TrainingError, match="epoch_0002"):
+        train.load_run(run)
+    # A checkpoint from another architecture.
+    other = str(tmp_path / "other")
+    train.train(other, tiny_cfg(tiny_recording, "train.epochs=1", "model.state_channels=4"), progress=False)
+    run = str(tmp_path / "foreign")
+    shutil.copytree(trained, run)
+    shutil.rmtree(os.path.join(run, "checkpoints"))
+    shutil.copytree(os.path.join(other, "checkpoints"), os.path.join(run, "checkpoints"))
+    train.data.write_json(os.path.join(run, "state.json"), {"epoch": 1, "checkpoint": "checkpoints/epoch_0001"})
+    with pytest.raises(train.TrainingError, match=r"another architecture: shape of decoder/conv_0/kernel is "
+                                                  r"\(3, 3, 4, 256\), expected \(3, 3, 8, 256\)"):
+        train.load_run(run)

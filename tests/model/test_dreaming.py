@@ -1,0 +1,141 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dreamjax.rng import make_key
+from dreamjax.model.dreaming import DreamingModel, ModelConfig, decoder_plan, encoder_plan, param_shapes
+
+# Appendix A, by hand: (kernel shape, bias size) per layer.
+APPENDIX_A = {
+    "encoder/conv_0": ((4, 4, 3, 32), 32),
+    "encoder/conv_1": ((4, 4, 32, 64), 64),
+    "encoder/conv_2": ((4, 4, 64, 128), 128),
+    "encoder/conv_3": ((4, 4, 128, 256), 256),
+    "encoder/mu": ((1, 1, 256, 256), 256),
+    "encoder/log_var": ((1, 1, 256, 256), 256),
+    "decoder/conv_0": ((3, 3, 256, 256), 256),
+    "decoder/deconv_0": ((4, 4, 256, 256), 256),
+    "decoder/deconv_1": ((4, 4, 256, 128), 128),
+    "decoder/deconv_2": ((4, 4, 128, 64), 64),
+    "decoder/deconv_3": ((4, 4, 64, 32), 32),
+    "decoder/deconv_4": ((4, 4, 32, 3), 3),
+    "transition/action_fc_0": ((3, 64), 64),
+    "transition/action_fc_1": ((64, 128), 128),
+    "transition/action_conv_0": ((3, 3, 32, 32), 32),
+    "transition/action_conv_1": ((1, 1, 32, 64), 64),
+    "transition/conv_0": ((3, 3, 256 + 64, 512), 512),
+    "transition/conv_1": ((1, 1, 512, 512), 512),
+    "transition/conv_2": ((3, 3, 512, 256), 256),
+    "transition/conv_3": ((1, 1, 256, 256), 256),
+    "reward/conv_0": ((2, 2, 256, 32), 32),
+    "reward/conv_1": ((1, 1, 32, 1), 1),
+}
+
+
+@pytest.fixture(scope="module")
+def conv():
+    m = DreamingModel(ModelConfig())
+    return m, m.init(make_key(0))
+
+
+def test_every_layer_shape_and_the_parameter_count(conv):
+    _, params = conv
+    shapes = param_shapes(params)
+    expected = {}
+    for name, (k, b) in APPENDIX_A.items():
+        expected[name + "/kernel"], expected[name + "/bias"] = k, (b,)
+    assert shapes == expected
+    assert sum(int(np.prod(s)) for s in shapes.values()) == 6_186_724
+
+
+def test_encoder_sizes_and_state_shapes(conv):
+    model, params = conv
+    assert encoder_plan(ModelConfig()) == [(4, 2, 32), (4, 2, 64), (4, 2, 128), (4, 2, 256)]  # 64-31-14-6-2
+    images = jnp.zeros((3, 64, 64, 3), jnp.uint8)
+    mu, log_var = jax.jit(model.encode)(params, images)
+    assert mu.shape == log_var.shape == (3, 2, 2, 256)
+    assert jax.jit(model.decode)(params, mu).shape == (3, 64, 64, 3)
+    s1 = jax.jit(model.step)(params, mu, jnp.zeros((3, 3)))
+    assert s1.shape == (3, 2, 2, 256)
+    p = jax.jit(model.goal_prob)(params, mu)
+    assert p.shape == (3,) and bool(((p > 0) & (p < 1)).all())
+
+
+@pytest.mark.parametrize("size, grid, enc_layers, dec_layers", [
+    (32, 2, 3, 4), (64, 2, 4, 5), (128, 2, 5, 6), (256, 2, 6, 7),  # Table IX
+    (64, 1, 5, 6), (64, 4, 4, 4), (64, 8, 3, 3),  # Table X
+])
+def test_layer_plans_for_input_and_representation_sizes(size, grid, enc_layers, dec_layers):
+    cfg = ModelConfig(image_size=size, grid=grid)
+    assert len(encoder_plan(cfg)) == enc_layers and len(decoder_plan(cfg)) == dec_layers
+
+
+@pytest.mark.parametrize("size, grid", [(32, 2), (128, 2), (64, 1), (64, 4)])
+def test_models_of_other_sizes_run(size, grid):
+    cfg = ModelConfig(image_size=size, grid=grid, state_channels=8, encoder_channels=(4, 8, 8, 8),
+                      decoder_channels=(8, 4, 3))
+    model = DreamingModel(cfg)
+    params = model.init(make_key(0))
+    mu, _ = model.encode(params, jnp.zeros((1, size, size, 3), jnp.uint8))
+    assert mu.shape == (1, grid, grid, 8)
+    assert model.decode(params, mu).shape == (1, size, size, 3)
+    assert model.step(params, mu, jnp.zeros((1, 3))).shape == mu.shape
+    assert model.goal_prob(params, mu).shape == (1,)
+
+
+def test_linear_variant_has_a_vector_state():
+    cfg = ModelConfig(variant="linear", latent_dim=32, encoder_channels=(4, 8, 8, 16), decoder_channels=(8, 4, 3))
+    model = DreamingModel(cfg)
+    params = model.init(make_key(0))
+    mu, _ = model.encode(params, jnp.zeros((2, 64, 64, 3), jnp.uint8))
+    assert mu.shape == (2, 32)
+    assert model.step(params, mu, jnp.zeros((2, 3))).shape == (2, 32)
+    assert model.decode(params, mu).shape == (2, 64, 64, 3)
+    assert param_shapes(params)["encoder/mu/kernel"] == (2 * 2 * 16, 32)
+
+
+def test_tsd_has_one_decoder_per_target():
+    cfg = ModelConfig(variant="tsd", num_targets=3, state_channels=8, image_size=32, decoder_channels=(8, 8, 4, 3))
+    model = DreamingModel(cfg)
+    params = model.init(make_key(0))
+    assert param_shapes(params)["decoder/deconv_3/kernel"] == (3, 4, 4, 4, 3)
+    s = jax.random.normal(make_key(1), (2, 2, 2, 8))
+    every = model.decode_all_targets(params, s)
+    assert every.shape == (3, 2, 32, 32, 3)
+    np.testing.assert_allclose(model.decode(params, s, 2), every[2], atol=1e-6)
+    assert not np.allclose(every[0], every[1])  # the decoders differ
+    with pytest.raises(ValueError, match="needs a target"):
+        model.decode(params, s)
+
+
+@pytest.mark.parametrize("rep, fc_shape", [("linear", (128, 32)), ("spatial", None), ("conv", None)])
+def test_action_representation_ablation(rep, fc_shape):
+    model = DreamingModel(ModelConfig(action_rep=rep, state_channels=8))
+    shapes = param_shapes(model.init(make_key(0)))
+    assert ("transition/action_conv_0/kernel" in shapes) == (rep == "conv")
+    assert shapes.get("transition/action_fc_2/kernel") == fc_shape
+    in_ch = shapes["transition/conv_0/kernel"][2]
+    assert in_ch == 8 + {"linear": 32, "spatial": 32, "conv": 64}[rep]
+
+
+def test_fast_and_lax_forms_give_the_same_model_outputs():
+    small = dict(state_channels=16, encoder_channels=(8, 32, 32), decoder_channels=(16, 8, 8, 3), image_size=32)
+    fast, slow = DreamingModel(ModelConfig(**small)), DreamingModel(ModelConfig(fast=False, **small))
+    params = fast.init(make_key(3))
+    img = jax.random.randint(make_key(4), (2, 32, 32, 3), 0, 256).astype(jnp.uint8)
+    a = jnp.array([[10.0, 5.0, -20.0], [-30.0, 20.0, 30.0]])
+    mu_f, mu_s = fast.state(params, img), slow.state(params, img)
+    np.testing.assert_allclose(mu_f, mu_s, atol=1e-4, rtol=1e-4)
+    np.testing.assert_allclose(fast.decode(params, mu_f), slow.decode(params, mu_f), atol=1e-5)
+    np.testing.assert_allclose(fast.step(params, mu_f, a), slow.step(params, mu_f, a), atol=1e-4, rtol=1e-4)
+    np.testing.assert_allclose(fast.goal_logit(params, mu_f), slow.goal_logit(params, mu_f), atol=1e-4)
+
+
+def test_bad_config_values_are_rejected():
+    with pytest.raises(ValueError, match="model.variant"):
+        ModelConfig(variant="nope")
+    with pytest.raises(ValueError, match="not grid 2 times a power of two"):
+        ModelConfig(image_size=48)
+    with pytest.raises(ValueError, match="model.action_rep"):
+        ModelConfig(action_rep="x")

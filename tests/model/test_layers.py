@@ -1,0 +1,67 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dreamjax.rng import make_key
+from dreamjax.model import layers as L
+
+
+def rand(shape, seed):
+    return jax.random.normal(make_key(seed), shape)
+
+
+@pytest.mark.parametrize("x_shape, k, stride, padding", [
+    ((2, 64, 64, 3), 4, 2, "VALID"),  # encoder conv_0
+    ((2, 14, 14, 64), 4, 2, "VALID"),  # encoder conv_2
+    ((2, 6, 6, 128), 4, 2, "VALID"),  # encoder conv_3 (6 -> 2)
+    ((2, 2, 2, 256), 1, 1, "VALID"),  # mu / log_var heads, F's 1x1 layers
+    ((2, 2, 2, 320), 3, 1, "SAME"),  # F conv_0 as one dense map
+    ((2, 2, 2, 32), 3, 1, "SAME"),  # G(a) conv
+    ((2, 1, 1, 8), 3, 1, "SAME"),  # 1x1 grid (Table X)
+    ((2, 4, 4, 8), 3, 1, "SAME"),  # 4x4 grid: im2col
+    ((2, 2, 2, 256), 2, 1, "VALID"),  # R / policy 2x2 conv as one dense layer
+    ((2, 4, 4, 16), 2, 1, "VALID"),  # R on a 4x4 grid
+    ((2, 6, 6, 16), 3, 1, "VALID"),  # the encoder's landing conv (6 -> 4)
+])
+def test_fast_conv_equals_lax_conv(x_shape, k, stride, padding):
+    x = rand(x_shape, 0)
+    w = rand((k, k, x_shape[-1], 7), 1) / np.sqrt(k * k * x_shape[-1])
+    fast, ref = L.conv2d(x, w, stride, padding), L.conv2d_reference(x, w, stride, padding)
+    assert fast.shape == ref.shape
+    np.testing.assert_allclose(fast, ref, atol=2e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("x_shape, cout", [((2, 2, 2, 16), 8), ((2, 4, 4, 8), 3), ((1, 3, 5, 4), 2), ((2, 32, 32, 8), 3)])
+def test_fast_transposed_conv_equals_lax(x_shape, cout):
+    x = rand(x_shape, 2)
+    w = rand((4, 4, x_shape[-1], cout), 3) / 4.0
+    fast, ref = L.conv_transpose2x(x, w), L.conv_transpose2x_reference(x, w)
+    assert fast.shape == (x_shape[0], 2 * x_shape[1], 2 * x_shape[2], cout) == ref.shape
+    np.testing.assert_allclose(fast, ref, atol=2e-5, rtol=1e-5)
+
+
+def test_transposed_conv_is_the_scatter_definition_by_hand():
+    x = np.arange(4, dtype=np.float32).reshape(1, 2, 2, 1) + 1
+    w = np.arange(16, dtype=np.float32).reshape(4, 4, 1, 1)
+    out = np.zeros((1, 4, 4, 1), np.float32)
+    for i in range(2):
+        for j in range(2):
+            for o in range(4):
+                for q in range(4):
+                    ki, kj = o + 1 - 2 * i, q + 1 - 2 * j
+                    if 0 <= ki < 4 and 0 <= kj < 4:
+                        out[0, o, q, 0] += x[0, i, j, 0] * w[ki, kj, 0, 0]
+    assert out[0, 0, 0, 0] == 1 * 5  # o = q = 0 sees only x[0, 0] through tap (1, 1)
+    np.testing.assert_allclose(L.conv_transpose2x(jnp.array(x), jnp.array(w)), out, atol=1e-5)
+    np.testing.assert_allclose(L.conv_transpose2x_reference(jnp.array(x), jnp.array(w)), out, atol=1e-5)
+
+
+def test_dense_same_matrix_by_hand():
+    w = rand((3, 3, 1, 1), 4)
+    m = L.dense_same_matrix(w, 2, 2)
+    # Input (0, 0) to output (1, 1) is offset (-1, -1): kernel tap (0, 0).
+    assert m.shape == (4, 4)
+    assert float(m[0, 3]) == pytest.approx(float(w[0, 0, 0, 0]))
+    assert float(m[3, 0]) == pytest.approx(float(w[2, 2, 0, 0]))
+    assert float(m[1, 1]) == pytest.approx(float(w[1, 1, 0, 0]))
