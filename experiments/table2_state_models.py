@@ -5,7 +5,8 @@
 Records the 5,000-action recording if it is missing, trains each variant in its own
 process (structural choices are separate processes), evaluates it on the held-out
 episodes and prints the table; everything lands in ``--runs`` (``table2.json``).
-Finished runs are kept and reused, interrupted ones resumed.
+Finished runs are kept and reused, interrupted ones resumed. Standard-ImageNet needs a
+pretrained extractor file: ``--variants imagenet --set model.features=PATH.npz``.
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ import os
 import subprocess
 import sys
 
-VARIANTS = ("standard_reward", "linear", "conv", "tsd")
-PAPER = {"standard_reward": (0.97, 0.729), "linear": (0.82, 0.558), "conv": (0.71, 0.448), "tsd": (0.68, 0.412)}
+VARIANTS = ("standard_reward", "e2c", "linear", "conv", "tsd")
+PAPER = {"standard_reward": (0.97, 0.729), "e2c": (0.95, 0.82), "linear": (0.82, 0.558), "conv": (0.71, 0.448),
+         "tsd": (0.68, 0.412), "imagenet": (0.98, 0.741)}
 
 
 def run(*args):

@@ -101,6 +101,8 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         loss = goal + tc.future_weight * state
         return loss, {"loss": loss, "state": state, "goal": goal}
     s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
+    if model.cfg.variant == "e2c":
+        return e2c_loss(model, tc, params, batch, (x_t, x_t1), (mu, log_var, s), pos_weight)
     f = model.step(params, s, a_t)
     b = x_t.shape[0]
     both = model.decode(params, jnp.concatenate([s, f]), target)  # one decoder pass for both
@@ -111,6 +113,35 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
         _weighted_bce(model.goal_logit(params, sg(f)), g_t1, pos_weight)
     loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + goal
+    return loss, {"loss": loss, "recon": recon, "kl": kl, "state": state, "future_recon": future_recon,
+                  "goal": goal}
+
+
+def e2c_loss(model, tc, params, batch, images, posterior, pos_weight):
+    """E2C's bound (Watter et al. 2015, Eq. 12): reconstructions of I_t from z_t and
+    of I_t+1 from the predicted z^_t+1, KL(q(z_t) || N(0, 1)), and
+    KL(Q^(z^_t+1) || q(z_t+1 | I_t+1)) with Q^ = N(A z_t + B u + o, A Sigma_t A^T),
+    A, B, o computed at the sample z_t ~ q(z_t | I_t)."""
+    _, a_t, _, g_t1 = batch
+    x_t, x_t1 = images
+    mu, log_var, z = posterior
+    sg = jax.lax.stop_gradient
+    z_hat, (v, r) = model.step_e2c(params, z, a_t)
+    mu1, log_var1 = model.encode(params, x_t1)
+    b = x_t.shape[0]
+    both = model.decode(params, jnp.concatenate([z, z_hat]))
+    recon, future_recon = jnp.mean(_sse(both[:b], x_t)), jnp.mean(_sse(both[b:], x_t1))
+    kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=-1))
+    # Predicted covariance C = A diag(s2) A^T, A = I + v r^T; only diag(C) and log det C are needed.
+    s2, inv1 = jnp.exp(log_var), jnp.exp(-log_var1)
+    rs2 = jnp.sum(r * s2 * r, axis=-1, keepdims=True)
+    diag_c = s2 + 2.0 * v * r * s2 + v**2 * rs2
+    logdet_c = jnp.sum(log_var, -1) + 2.0 * jnp.log(jnp.abs(1.0 + jnp.sum(r * v, -1)) + 1e-6)
+    kl_t = 0.5 * (jnp.sum(diag_c * inv1 + (mu1 - z_hat) ** 2 * inv1 - 1.0 + log_var1, -1) - logdet_c)
+    state = jnp.mean(kl_t)
+    goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
+        _weighted_bce(model.goal_logit(params, sg(z_hat)), g_t1, pos_weight)
+    loss = recon + tc.kl_weight * kl + future_recon + tc.future_weight * state + goal
     return loss, {"loss": loss, "recon": recon, "kl": kl, "state": state, "future_recon": future_recon,
                   "goal": goal}
 

@@ -29,7 +29,7 @@ from dreamjax import actions as A
 from dreamjax.model import pretrained
 from dreamjax.model.layers import Conv, ConvTranspose2x, leaky_relu
 
-VARIANTS = ("conv", "linear", "tsd", "standard_reward", "imagenet")
+VARIANTS = ("conv", "linear", "tsd", "standard_reward", "imagenet", "e2c")
 ACTION_REPS = ("conv", "spatial", "linear")
 
 
@@ -38,7 +38,8 @@ class ModelConfig:
     """Architecture. ``variant``: conv (the paper's), linear (vector latent, World
     Models), tsd (target-specific decoders, Fig. 8), standard_reward (goal-classifier
     CNN features as the state, no decoder), imagenet (frozen features of a pretrained
-    CNN read from ``features``, an .npz; see model/pretrained.py). ``grid``: representation size (Table X);
+    CNN read from ``features``, an .npz; see model/pretrained.py), e2c (Embed to
+    Control, Watter et al. 2015: a vector latent with locally linear dynamics). ``grid``: representation size (Table X);
     ``image_size``: input size (Table IX); ``action_rep``: Table XII."""
 
     variant: str = "conv"
@@ -70,7 +71,7 @@ class ModelConfig:
 
     @property
     def vector_state(self) -> bool:
-        return self.variant == "linear"
+        return self.variant in ("linear", "e2c")
 
     def state_shape(self) -> tuple[int, ...]:
         return (self.latent_dim,) if self.vector_state else (self.grid, self.grid, self.state_channels)
@@ -195,6 +196,30 @@ class Transition(nn.Module):
         return leaky_relu(out) if cfg.transition_out == "leaky_relu" else out
 
 
+class LocallyLinear(nn.Module):
+    """E2C's transition (Watter et al. 2015, Eq. 6): z' = A z + B u + o with
+    A = I + v r^T, and v, r, B, o predicted from z by a small MLP; u = a in [-1, 1]."""
+
+    cfg: ModelConfig
+    hidden: int = 256
+
+    def setup(self):
+        n = self.cfg.latent_dim
+        self.fc_0, self.fc_1 = nn.Dense(self.hidden), nn.Dense(self.hidden)
+        self.v, self.r, self.B, self.o = nn.Dense(n), nn.Dense(n), nn.Dense(n * 3), nn.Dense(n)
+
+    def parts(self, z):
+        """(v, r, B, o) for each z: (B, Z), (B, Z), (B, Z, 3), (B, Z)."""
+        h = nn.relu(self.fc_1(nn.relu(self.fc_0(z))))
+        return self.v(h), self.r(h), self.B(h).reshape(z.shape[0], z.shape[1], 3), self.o(h)
+
+    def __call__(self, z, a, return_parts: bool = False):
+        v, r, b, o = self.parts(z)
+        u = A.to_unit(a).astype(jnp.float32)
+        nxt = z + v * jnp.sum(r * z, axis=-1, keepdims=True) + jnp.einsum("bij,bj->bi", b, u) + o
+        return (nxt, (v, r)) if return_parts else nxt
+
+
 class Reward(nn.Module):
     """R / H: state -> goal logit (B,): 2x2 conv 32 + ReLU, 1x1 conv 1 (Appendix A);
     the sigmoid of the logit is the goal probability. On grids larger than 2x2 the
@@ -221,7 +246,8 @@ class DreamingModel:
 
     def __init__(self, cfg: ModelConfig):
         self.cfg = cfg
-        self.encoder, self.transition, self.reward = Encoder(cfg), Transition(cfg), Reward(cfg)
+        self.encoder, self.reward = Encoder(cfg), Reward(cfg)
+        self.transition = LocallyLinear(cfg) if cfg.variant == "e2c" else Transition(cfg)
         self.decoder = Decoder(cfg) if cfg.has_decoder else None
         self.features = pretrained.load_features(cfg.features) if cfg.variant == "imagenet" else None
 
@@ -275,6 +301,10 @@ class DreamingModel:
     def step(self, params, s, a):
         """f(s, a): (B, *state), (B, 3) physical actions -> next state."""
         return self.transition.apply({"params": params["transition"]}, s, a)
+
+    def step_e2c(self, params, s, a):
+        """E2C: (next mean, (v, r)) where A = I + v r^T, for the KL of its loss."""
+        return self.transition.apply({"params": params["transition"]}, s, a, return_parts=True)
 
     def goal_logit(self, params, s):
         return self.reward.apply({"params": params["reward"]}, s)
