@@ -22,7 +22,7 @@ def cmd_collect(args):
 
     given = dict(episodes=args.episodes, steps=args.steps, seed=args.seed, image_size=args.image_size,
                  targets=args.targets, obstacle=args.obstacle or None, actuation_noise=args.actuation_noise,
-                 near_fraction=args.near_fraction, smooth=args.smooth)
+                 near_fraction=args.near_fraction, smooth=args.smooth, segmentation=args.segmentation or None)
     cfg = collect.CollectConfig(**{k: v for k, v in given.items() if v is not None})
     m = collect.collect(args.out, cfg, workers=args.workers, progress=not args.quiet)
     s = m["stats"]
@@ -74,7 +74,7 @@ def cmd_evaluate_model(args):
 
     model, params, cfg = train.load_run(args.model)
     root = args.data or cfg.data
-    rec = data.load(root)
+    rec = train.model_inputs(data.load(root), cfg.model)
     run_config = train._read_json(os.path.join(args.model, "config.json"))
     held, which = metrics.held_out(rec, cfg, run_config)
     m = metrics.evaluate(model, params, held, seed=args.seed)
@@ -131,6 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--near-fraction", type=float,
                    help="fraction of episodes that start near the target, for goal examples (default 0.8)")
     p.add_argument("--smooth", type=float, help="correlation of successive random actions in [0, 1) (default 0)")
+    p.add_argument("--segmentation", action="store_true",
+                   help="also record per-pixel class masks (room/furniture/target/obstacle) for the occupancy baseline")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_collect)

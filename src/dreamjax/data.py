@@ -9,6 +9,7 @@ episode holds (DESIGN.md, "Recordings on disk"):
     poses      float32 (T+1, 3) x m, y m, theta rad        (optional)
     target_xy  float32 (2,)     target position, m          (optional)
     target_id  int32   ()       index into manifest target_names (optional)
+    segmentation uint8 (T+1, H, W) class per pixel, manifest segmentation_classes (optional)
 
 The dreaming model trains on pairs ``(I_t, a_t, I_t+1, goal_t+1)`` (paper Section 4).
 Every error names the file and the field at fault.
@@ -118,7 +119,7 @@ def _field(path, data, name, dtype, shape, required=True):
     return arr
 
 
-def validate_episode(path: str, image_size, n_targets: int | None = None) -> dict:
+def validate_episode(path: str, image_size, n_targets: int | None = None, n_classes: int | None = None) -> dict:
     """Load one episode file and check every field; returns its arrays.
 
     ``image_size`` is (H, W). Raises RecordingError naming ``path`` and the field.
@@ -139,6 +140,10 @@ def validate_episode(path: str, image_size, n_targets: int | None = None) -> dic
         goal = _field(path, data, "goal", np.bool_, (t1,))
         poses = _field(path, data, "poses", np.float32, (t1, 3), required=False)
         target_xy = _field(path, data, "target_xy", np.float32, (2,), required=False)
+        segmentation = _field(path, data, "segmentation", np.uint8, (t1, h, w), required=False)
+        if segmentation is not None and n_classes is not None and segmentation.max(initial=0) >= n_classes:
+            raise RecordingError(f"{path}: field 'segmentation' has class {segmentation.max()}, "
+                                 f"but the manifest names {n_classes} classes")
         target_id = None
         if "target_id" in data.files:
             target_id = data["target_id"]
@@ -161,6 +166,8 @@ def validate_episode(path: str, image_size, n_targets: int | None = None) -> dic
         out["target_xy"] = target_xy
     if target_id is not None:
         out["target_id"] = np.int32(target_id)
+    if segmentation is not None:
+        out["segmentation"] = segmentation
     return out
 
 
@@ -188,6 +195,7 @@ class Recording:
     poses: np.ndarray | None
     target_id: np.ndarray
     target_xy: np.ndarray  # float32 (N, 2), NaN where unknown
+    segmentation: np.ndarray | None = None  # uint8 (N, H, W) class maps, if recorded
 
     @property
     def num_pairs(self) -> int:
@@ -215,6 +223,7 @@ class Recording:
             poses=None if self.poses is None else self.poses[keep],
             target_id=self.target_id[keep],
             target_xy=self.target_xy[keep],
+            segmentation=None if self.segmentation is None else self.segmentation[keep],
         )
 
     def split(self, val_fraction: float = 0.1, seed: int = 0) -> tuple["Recording", "Recording"]:
@@ -266,12 +275,14 @@ def load(root: str) -> Recording:
     manifest = read_manifest(root)
     size = tuple(manifest["image_size"])
     n_targets = len(manifest["target_names"]) if "target_names" in manifest else None
+    n_classes = len(manifest["segmentation_classes"]) if "segmentation_classes" in manifest else None
     if manifest["episodes"] < 1:
         raise RecordingError(f"{os.path.join(root, MANIFEST)}: the recording has no episodes")
-    parts = [validate_episode(episode_path(root, i), size, n_targets) for i in range(manifest["episodes"])]
+    parts = [validate_episode(episode_path(root, i), size, n_targets, n_classes) for i in range(manifest["episodes"])]
     lengths = np.array([len(ep["images"]) for ep in parts])
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     has_poses = all("poses" in ep for ep in parts)
+    has_seg = all("segmentation" in ep for ep in parts)
     return Recording(
         root=root,
         manifest=manifest,
@@ -285,4 +296,5 @@ def load(root: str) -> Recording:
         target_id=np.repeat([int(ep.get("target_id", -1)) for ep in parts], lengths).astype(np.int32),
         target_xy=np.repeat([ep.get("target_xy", np.full(2, np.nan, np.float32)) for ep in parts], lengths,
                             axis=0).astype(np.float32),
+        segmentation=np.concatenate([ep["segmentation"] for ep in parts]) if has_seg else None,
     )

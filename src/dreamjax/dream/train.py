@@ -43,7 +43,7 @@ from dreamjax import config as C
 from dreamjax import data
 from dreamjax.errors import StageError
 from dreamjax.model import pretrained
-from dreamjax.model.dreaming import DreamingModel, ModelConfig, param_shapes
+from dreamjax.model.dreaming import DreamingModel, ModelConfig, occupancy_images, param_shapes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,7 +93,7 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     mu1 = model.state(params, x_t1)
     if tc.stop_grad_target:
         mu1 = sg(mu1)
-    if not model.cfg.has_decoder:  # standard_reward, imagenet
+    if not model.cfg.has_decoder:  # standard_reward, imagenet, occupancy
         f = model.step(params, sg(mu), a_t)
         state = jnp.mean(_sse(f, sg(mu1)))
         goal = _weighted_bce(model.goal_logit(params, mu1), g_t1, pos_weight) + \
@@ -279,6 +279,8 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     model = cfg.model
     if model.image_size != size[0]:
         model = dataclasses.replace(model, image_size=size[0])
+    if model.variant == "occupancy":
+        model = dataclasses.replace(model, state_channels=3)
     if model.variant == "imagenet":
         params, _, _, _ = pretrained.load_features(model.features)
         channels = params[f"conv_{len(params) - 1}"]["kernel"].shape[-1]
@@ -291,13 +293,24 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     return dataclasses.replace(cfg, model=model)
 
 
+def model_inputs(rec: data.Recording, model_cfg: ModelConfig) -> data.Recording:
+    """The recording as the model sees it: for ``occupancy`` the images are replaced by
+    occupancy images built from the recorded segmentation masks."""
+    if model_cfg.variant != "occupancy":
+        return rec
+    if rec.segmentation is None:
+        raise TrainingError(f"{rec.root}: the occupancy model needs segmentation masks; record with "
+                            f"`collect --segmentation`")
+    return dataclasses.replace(rec, images=occupancy_images(rec.segmentation))
+
+
 def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = True) -> dict:
     """Train the dreaming model on ``cfg.data`` into the folder ``run``; returns the
     metrics of the last epoch."""
     state_path = os.path.join(run, "state.json")
     if os.path.exists(state_path) and not resume:
         raise TrainingError(f"{run} already holds a run; pass --resume to continue it, or choose another --out")
-    rec = data.load(cfg.data)
+    rec = model_inputs(data.load(cfg.data), cfg.model)
     train_rec, val_rec = rec.split(cfg.train.val_fraction, seed=cfg.seed)
     if train_rec.num_pairs < cfg.train.batch:
         raise TrainingError(f"{cfg.data}: {train_rec.num_pairs} training pairs is fewer than train.batch="

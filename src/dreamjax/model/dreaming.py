@@ -24,12 +24,13 @@ import dataclasses
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from dreamjax import actions as A
 from dreamjax.model import pretrained
 from dreamjax.model.layers import Conv, ConvTranspose2x, leaky_relu
 
-VARIANTS = ("conv", "linear", "tsd", "standard_reward", "imagenet", "e2c")
+VARIANTS = ("conv", "linear", "tsd", "standard_reward", "imagenet", "e2c", "occupancy")
 ACTION_REPS = ("conv", "spatial", "linear")
 
 
@@ -39,7 +40,9 @@ class ModelConfig:
     Models), tsd (target-specific decoders, Fig. 8), standard_reward (goal-classifier
     CNN features as the state, no decoder), imagenet (frozen features of a pretrained
     CNN read from ``features``, an .npz; see model/pretrained.py), e2c (Embed to
-    Control, Watter et al. 2015: a vector latent with locally linear dynamics). ``grid``: representation size (Table X);
+    Control, Watter et al. 2015: a vector latent with locally linear dynamics),
+    occupancy (a fixed object-occupancy grid from segmentation masks, standing in for
+    the paper's SSD detector, Table VIII; see :func:`occupancy_images`). ``grid``: representation size (Table X);
     ``image_size``: input size (Table IX); ``action_rep``: Table XII."""
 
     variant: str = "conv"
@@ -67,7 +70,7 @@ class ModelConfig:
 
     @property
     def has_decoder(self) -> bool:
-        return self.variant not in ("standard_reward", "imagenet")
+        return self.variant not in ("standard_reward", "imagenet", "occupancy")
 
     @property
     def vector_state(self) -> bool:
@@ -107,6 +110,12 @@ def decoder_plan(cfg: ModelConfig) -> tuple[int, ...]:
     if n > len(ch):
         ch = (ch[0],) * (n - len(ch)) + ch
     return ch[len(ch) - n :]
+
+
+def occupancy_images(classes: np.ndarray) -> np.ndarray:
+    """Class maps uint8 (N, H, W) (office.CLASSES) -> occupancy 'images' uint8 (N, H, W, 3)
+    with one channel each for furniture, target and obstacle (255 where present)."""
+    return np.stack([(classes == c) * np.uint8(255) for c in (1, 2, 3)], axis=-1).astype(np.uint8)
 
 
 def to_float_image(images):
@@ -261,7 +270,7 @@ class DreamingModel:
         img = jnp.zeros((1, cfg.image_size, cfg.image_size, 3), jnp.float32)
         s = jnp.zeros((1, *cfg.state_shape()), jnp.float32)
         params = {
-            "encoder": self.features[0] if self.features else self.encoder.init(k1, img)["params"],
+            "encoder": self._encoder_init(k1, img),
             "transition": self.transition.init(k2, s, jnp.zeros((1, 3), jnp.float32))["params"],
             "reward": self.reward.init(k3, s)["params"],
         }
@@ -272,9 +281,18 @@ class DreamingModel:
             params["decoder"] = self.decoder.init(k4, s)["params"]
         return params
 
+    def _encoder_init(self, key, img):
+        if self.cfg.variant == "occupancy":
+            return {}
+        return self.features[0] if self.features else self.encoder.init(key, img)["params"]
+
     def encode(self, params, images):
         """uint8 or float images (B, S, S, 3) -> (mu, log_var) of the state shape."""
         x = to_float_image(images) if images.dtype == jnp.uint8 else images
+        if self.cfg.variant == "occupancy":  # fixed: the fraction of each cell each class covers
+            g = self.cfg.grid
+            s = jax.image.resize(x, (x.shape[0], g, g, 3), "linear", antialias=True)
+            return jax.lax.stop_gradient(s), jnp.full_like(s, -jnp.inf)
         if self.features:
             _, strides, mean, std = self.features
             s = pretrained.extract(params["encoder"], strides, mean, std, x, self.cfg.grid)

@@ -41,6 +41,7 @@ class CollectConfig:
     actuation_noise: float = 0.0
     near_fraction: float = 0.8
     smooth: float = 0.0  # AR(1) correlation of successive random actions, in [0, 1)
+    segmentation: bool = False  # also record class masks (occupancy baseline, Table VIII)
 
     def __post_init__(self):
         if self.episodes < 1 or self.steps < 1:
@@ -82,13 +83,16 @@ def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int) ->
     near = bool(rng.uniform() < cfg.near_fraction)
     obs = world.reset(rng, near=near)
     acts = random_actions(rng, cfg.steps, cfg.smooth)
-    images, poses, goal = [obs.image], [obs.pose], [obs.goal]
+    images, poses, goal, classes = [obs.image], [obs.pose], [obs.goal], [obs.classes]
     for a in acts:
         obs = world.step(a)
         images.append(obs.image)
         poses.append(obs.pose)
         goal.append(obs.goal)
+        classes.append(obs.classes)
+    extra = {"segmentation": np.stack(classes)} if cfg.segmentation else {}
     return {
+        **extra,
         "images": np.stack(images),
         "actions": acts,
         "poses": np.stack(poses).astype(np.float32),
@@ -99,7 +103,7 @@ def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int) ->
 
 
 def _make_world(cfg: CollectConfig) -> office.OfficeWorld:
-    return office.OfficeWorld(cfg.image_size, cfg.targets, cfg.obstacle, cfg.actuation_noise)
+    return office.OfficeWorld(cfg.image_size, cfg.targets, cfg.obstacle, cfg.actuation_noise, cfg.segmentation)
 
 
 _WORKER: dict = {}
@@ -126,6 +130,7 @@ def _manifest(cfg: CollectConfig, world: office.OfficeWorld, complete: bool, **e
         "image_size": [cfg.image_size, cfg.image_size],
         "action_bounds": A.bounds(),
         "target_names": list(cfg.targets),
+        **({"segmentation_classes": list(office.CLASSES)} if cfg.segmentation else {}),
         "settings": cfg.content_settings(),
         "world": world.layout(),
         **extra,

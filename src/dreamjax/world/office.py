@@ -61,6 +61,8 @@ TARGETS = {
     "random_000": "random_urdfs/000/000.urdf",
     "random_001": "random_urdfs/001/001.urdf",
 }
+# Classes of the segmentation masks (``segmentation=True``), for the occupancy baseline.
+CLASSES = ("room", "furniture", "target", "obstacle")
 SEEN_TARGETS = ("duck", "teddy", "soccerball", "mug", "sphere", "cube", "lego")
 UNSEEN_TARGETS = ("domino", "concave_box", "r2d2", "random_000", "random_001")
 
@@ -83,7 +85,8 @@ class Observation:
     image: uint8 (H, W, 3) RGB; pose: float32 (3,) x m, y m, theta rad;
     target_xy: float32 (2,); target_id: index into the world's target list;
     goal: bool, the goal flag of :func:`goal_flag`; moved: float, metres actually
-    driven by the last action (less than d_v when a contact stopped it).
+    driven by the last action (less than d_v when a contact stopped it); classes:
+    uint8 (H, W) index into CLASSES per pixel, when the world renders segmentation.
     """
 
     image: np.ndarray
@@ -92,6 +95,7 @@ class Observation:
     target_id: int
     goal: bool
     moved: float = 0.0
+    classes: np.ndarray | None = None
 
 
 def goal_gap(pose, target_xy, target_radius) -> float:
@@ -384,9 +388,25 @@ class OfficeWorld:
         others = self.obstacles + ([self.pipe] if self.pipe is not None and body != self.pipe else [])
         return not any(self._call(p.getClosestPoints, body, o, margin) for o in others if o != body)
 
+    def classes(self, seg: np.ndarray) -> np.ndarray:
+        """PyBullet body-id masks (H, W) -> uint8 class maps (index into CLASSES)."""
+        out = np.zeros(seg.shape, np.uint8)
+        out[np.isin(seg, self.obstacles[4:])] = 1  # furniture (the first four are walls)
+        out[np.isin(seg, self.target_bodies)] = 2
+        if self.pipe is not None:
+            out[seg == self.pipe] = 3
+        return out
+
     def observe(self, moved: float = 0.0) -> Observation:
+        classes = None
+        if self.segmentation:
+            image, seg = self.render(segmentation=True)
+            classes = self.classes(seg)
+        else:
+            image = self.render()
         return Observation(
-            image=self.render(),
+            image=image,
+            classes=classes,
             pose=self.pose.astype(np.float32),
             target_xy=self.target_xy.astype(np.float32),
             target_id=self.target_id,
