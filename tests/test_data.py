@@ -136,3 +136,16 @@ def test_atomic_write_leaves_no_partial_file(tmp_path):
     with pytest.raises(Boom):
         data._atomic(target, write)
     assert os.listdir(tmp_path) == []
+
+
+def test_grouped_batches_hold_every_target_equally(tiny_recording):
+    rec = data.load(tiny_recording)
+    tid = rec.target_id[rec.pair_frame]
+    batches = list(rec.grouped_batches(2, seed=0))
+    assert len(batches) == rec.num_pairs // (2 * len(np.unique(tid)))
+    for targets, (i_t, a_t, i_t1, g) in batches:
+        assert a_t.shape == (2 * len(targets), 3)
+        for k, t in enumerate(targets):  # each group's pairs come from its target's episodes
+            for a in a_t[2 * k : 2 * k + 2]:
+                rows = np.flatnonzero((rec.actions == a).all(1))
+                assert (tid[rows] == t).any()

@@ -264,6 +264,21 @@ class Recording:
         for j in rng.permutation(len(chunks)):
             yield chunks[j][0], self.pairs(chunks[j][1])
 
+    def grouped_batches(self, per_group: int, seed: int = 0):
+        """Yield ``(targets, batch)`` for training target-specific decoders: every batch
+        holds ``per_group`` pairs of each target present, grouped in the order of
+        ``targets`` (int32 (G,)); G * per_group pairs. Targets with fewer pairs are
+        cycled. One pass is num_pairs // (G * per_group) batches."""
+        rng = np.random.default_rng(seed)
+        tid = self.target_id[self.pair_frame]
+        targets = np.unique(tid[tid >= 0]).astype(np.int32)
+        if len(targets) == 0:
+            raise RecordingError(f"{self.root}: no target ids to group by")
+        pools = [rng.permutation(np.flatnonzero(tid == t)) for t in targets]
+        for step in range(self.num_pairs // (per_group * len(targets))):
+            span = np.arange(step * per_group, (step + 1) * per_group)
+            yield targets, self.pairs(np.concatenate([np.take(p, span, mode="wrap") for p in pools]))
+
     def pairs(self, idx):
         """The pairs at indices ``idx``: (I_t, a_t, I_t+1, goal_t+1)."""
         f = self.pair_frame[idx]

@@ -107,6 +107,10 @@ def test_tsd_has_one_decoder_per_target():
     assert not np.allclose(every[0], every[1])  # the decoders differ
     with pytest.raises(ValueError, match="needs a target"):
         model.decode(params, s)
+    groups = jax.random.normal(make_key(2), (2, 3, 2, 2, 8))  # group 0 -> decoder 2, group 1 -> decoder 0
+    out = model.decode_grouped(params, groups, jnp.array([2, 0]))
+    np.testing.assert_allclose(out[0], model.decode(params, groups[0], 2), atol=1e-6)
+    np.testing.assert_allclose(out[1], model.decode(params, groups[1], 0), atol=1e-6)
 
 
 @pytest.mark.parametrize("rep, fc_shape", [("linear", (128, 32)), ("spatial", None), ("conv", None)])

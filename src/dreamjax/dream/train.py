@@ -16,7 +16,11 @@ labels of I_t+1, on both Enc(I_t+1) and f(s_t, a_t) (the states it will see in a
 dream), with a class-weighted logistic loss for the rare positives; its loss does
 not shape the state (stop-gradient). Variant ``standard_reward`` instead trains its
 CNN as the goal classifier and a transition with L2 on the frozen features;
-``imagenet`` does the same on the frozen features of a user-supplied CNN.
+``imagenet`` and ``occupancy`` do the same on fixed states (a user-supplied CNN's
+features; an occupancy grid of segmentation masks). ``tsd`` (Fig. 8) trains on
+batches with an equal share of every target, each share decoded by its target's
+decoder, so every decoder learns at every step (one-target batches gave each decoder
+one step in seven and, measured here, D2 0.390 against conv's 0.288).
 
 Shell: a run folder with ``config.json``, ``metrics.json``, an Orbax checkpoint per
 epoch and ``state.json`` naming the last good one; ``--resume`` continues from it
@@ -105,7 +109,13 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         return e2c_loss(model, tc, params, batch, (x_t, x_t1), (mu, log_var, s), pos_weight)
     f = model.step(params, s, a_t)
     b = x_t.shape[0]
-    both = model.decode(params, jnp.concatenate([s, f]), target)  # one decoder pass for both
+    if model.cfg.variant == "tsd" and jnp.ndim(target) == 1:  # grouped batch: group g -> decoder target[g]
+        g = target.shape[0]
+        sf = jnp.stack([s, f]).reshape(2, g, b // g, *s.shape[1:]).swapaxes(0, 1)  # (G, 2, m, *state)
+        out = model.decode_grouped(params, sf.reshape(g, 2 * (b // g), *s.shape[1:]), target)
+        both = out.reshape(g, 2, b // g, *out.shape[2:]).swapaxes(0, 1).reshape(2 * b, *out.shape[2:])
+    else:
+        both = model.decode(params, jnp.concatenate([s, f]), target)  # one decoder pass for both
     recon = jnp.mean(_sse(both[:b], x_t))
     future_recon = jnp.mean(_sse(both[b:], x_t1))
     kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=tuple(range(1, mu.ndim))))  # Eq. (1)
@@ -258,9 +268,14 @@ def load_run(run: str):
 
 
 def _batches(rec: data.Recording, cfg: DreamConfig, epoch: int, drop_last: bool):
-    """(target, batch) pairs for one epoch; tsd batches hold a single target each."""
+    """(target, batch) pairs for one epoch. tsd: training batches (``drop_last``) hold
+    an equal share of every target, each decoded by its own decoder in one pass;
+    validation batches hold one target each."""
     seed = int(np.random.SeedSequence([cfg.seed, epoch]).generate_state(1)[0])
-    if cfg.model.variant == "tsd":
+    if cfg.model.variant == "tsd" and drop_last:
+        n_targets = len(np.unique(rec.target_id[rec.target_id >= 0]))
+        yield from rec.grouped_batches(max(1, cfg.train.batch // n_targets), seed=seed)
+    elif cfg.model.variant == "tsd":
         yield from rec.target_batches(cfg.train.batch, seed=seed, drop_last=drop_last)
     else:
         for b in rec.batches(cfg.train.batch, seed=seed, drop_last=drop_last):
@@ -343,7 +358,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
             "val_episodes": val_rec.episodes.tolist()})
 
     for epoch in range(start, cfg.train.epochs):
-        t0, ms = time.perf_counter(), []
+        t0, ms, n_pairs = time.perf_counter(), [], 0
         bar = tqdm(_batches(train_rec, cfg, epoch, drop_last=True), total=steps_per_epoch, disable=not progress,
                    desc=f"epoch {epoch + 1}/{cfg.train.epochs}", unit="batch", dynamic_ncols=True)
         for step, (target, batch) in enumerate(bar):
@@ -358,13 +373,14 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
                     f"checkpoint ({last}) is kept in {run}; try a lower train.lr")
             params, opt_state = params_new, opt_state_new
             ms.append(m)
+            n_pairs += len(batch[1])
             bar.set_postfix({n: f"{v:.3g}" for n, v in m.items()}, refresh=False)
         train_s = time.perf_counter() - t0
         val = [eval_step(params, jax.random.fold_in(key, 10**6 + i), b, pos_weight, t)
                for i, (t, b) in enumerate(_batches(val_rec, cfg, 0, drop_last=False))] if val_rec.num_pairs else []
         entry = {"epoch": epoch + 1, "lr": float(schedule((epoch + 1) * steps_per_epoch - 1)),
                  "train": _mean(ms), "val": _mean([{n: float(v) for n, v in m.items()} for m in val]),
-                 "train_s": train_s, "pairs_per_s": steps_per_epoch * cfg.train.batch / train_s}
+                 "train_s": train_s, "pairs_per_s": n_pairs / train_s}
         history.append(entry)
         ckpt = save_checkpoint(run, epoch + 1, params, opt_state)
         data.write_json(os.path.join(run, "metrics.json"), {"epochs": history})

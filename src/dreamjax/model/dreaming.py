@@ -312,6 +312,12 @@ class DreamingModel:
             p = jax.tree_util.tree_map(lambda x: x[target], p)
         return self.decoder.apply({"params": p}, s)
 
+    def decode_grouped(self, params, s, targets):
+        """tsd: s (G, n, *state) where group g is decoded by decoder ``targets[g]``
+        -> (G, n, S, S, 3); one pass through each group's decoder."""
+        p = jax.tree_util.tree_map(lambda x: x[targets], params["decoder"])
+        return jax.vmap(lambda pk, sk: self.decoder.apply({"params": pk}, sk))(p, s)
+
     def decode_all_targets(self, params, s):
         """tsd: every target's decoding of s, (K, B, S, S, 3) (paper Fig. 7)."""
         return jax.vmap(lambda p: self.decoder.apply({"params": p}, s))(params["decoder"])

@@ -190,6 +190,7 @@ class OfficeWorld:
     them. ``obstacle``: place a standing pipe between robot and target each episode
     (paper Table VIII). ``actuation_noise``: std of multiplicative noise on d_v and of
     additive noise on the angles (as a fraction of 30 deg); 0 is exact.
+    ``segmentation``: every observation also carries a class map (CLASSES).
     """
 
     def __init__(
