@@ -103,14 +103,10 @@ class MapCanvas:
             else:
                 cv2.circle(self.img, self.px(x, y), int(it["size"][0] * self.ppm), bgr, -1)
 
-    def trajectory(self, poses: np.ndarray, color, radius_m: float = 0.06, dots: bool = False):
-        """Draw an (N, 3) pose track: a line (with a dot per pose if ``dots``), the
-        start as a ring with a heading tick."""
+    def trajectory(self, poses: np.ndarray, color, radius_m: float = 0.06):
+        """Draw an (N, 3) pose track: a line, the start as a ring with a heading tick."""
         pts = np.array([self.px(x, y) for x, y, _ in poses], np.int32)
         cv2.polylines(self.img, [pts], False, color, 1, cv2.LINE_AA)
-        if dots:
-            for q in pts:
-                cv2.circle(self.img, tuple(int(v) for v in q), 2, color, -1)
         x, y, th = poses[0]
         cv2.circle(self.img, self.px(x, y), int(radius_m * self.ppm), color, 2)
         cv2.line(self.img, self.px(x, y), self.px(x + 0.25 * np.cos(th), y + 0.25 * np.sin(th)), color, 2)
