@@ -54,8 +54,7 @@ def dream_picture(model, params, rec: data.Recording, steps: int = 10, rows: int
         sections.append(draw.title(draw.frame_strip(dreamed, labels=[f"t={i}" for i in range(len(idx))]),
                                    "dreamed from the same first image and actions"))
         if tsd:
-            s = model.state(params, real[:1])
-            every = _to_uint8(model.decode_all_targets(params, s)[:, 0])
+            every = _to_uint8(model.decode_all_targets(params, s0)[:, 0])
             frames = np.concatenate([real[:1], every])
             labels = ["input"] + [names[k] if k < len(names) else str(k) for k in range(len(every))]
             sections.append(draw.title(draw.frame_strip(frames, labels=labels),

@@ -72,6 +72,9 @@ class DreamConfig:
     data: str = ""
 
 
+INIT_STREAM = 2**31 - 1  # fold_in index of the initialisation key; epochs use 0, 1, ...
+
+
 class TrainingError(StageError):
     """Training cannot go on (NaN loss, bad run folder, bad checkpoint)."""
 
@@ -336,7 +339,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
     optimizer, schedule = make_optimizer(cfg.train, steps_per_epoch)
     train_step, eval_step = make_steps(model, cfg.train, optimizer)
     key = make_key(cfg.seed)
-    params = model.init(jax.random.fold_in(key, -1 & 0x7FFFFFFF))
+    params = model.init(jax.random.fold_in(key, INIT_STREAM))
     opt_state = optimizer.init(params)
     p = float(train_rec.goal.mean())
     pos_weight = cfg.train.goal_pos_weight or float(np.clip((1 - p) / max(p, 1e-6), 1.0, 100.0))
