@@ -26,6 +26,15 @@ def tiny_recording(tmp_path_factory):
     return root
 
 
+@pytest.fixture(scope="session")
+def eval_recording(tmp_path_factory):
+    """Starts anywhere in the room (as in the offline evaluation recordings), 32x32."""
+    root = str(tmp_path_factory.mktemp("rec") / "office_eval")
+    cfg = collect.CollectConfig(episodes=6, steps=3, seed=3, image_size=32, targets=("duck", "mug"), near_fraction=0.0)
+    collect.collect(root, cfg, workers=1, progress=False)
+    return root
+
+
 TINY_MODEL = ["model.state_channels=8", "model.encoder_channels=[4,8,8]", "model.decoder_channels=[8,8,4,3]",
               "train.batch=4", "train.val_fraction=0.34"]
 

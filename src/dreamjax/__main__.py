@@ -11,7 +11,11 @@ import sys
 
 
 def _targets(text: str) -> tuple[str, ...]:
-    names = tuple(t.strip() for t in text.split(",") if t.strip())
+    """Comma-separated names or URDF paths; 'seen' and 'unseen' name the built-in sets."""
+    from dreamjax.world import office
+
+    sets = {"seen": office.SEEN_TARGETS, "unseen": office.UNSEEN_TARGETS}
+    names = tuple(n for t in text.split(",") if t.strip() for n in sets.get(t.strip(), (t.strip(),)))
     if not names:
         raise argparse.ArgumentTypeError("give at least one target name or URDF path")
     return names
@@ -54,7 +58,7 @@ def cmd_train_model(args):
     from dreamjax.dream import train
 
     if args.resume and os.path.exists(os.path.join(args.out, "config.json")):
-        saved = train._read_json(os.path.join(args.out, "config.json"))["config"]
+        saved = train.read_json(os.path.join(args.out, "config.json"))["config"]
         cfg = C.from_dict(train.DreamConfig, saved)
         if args.overrides or args.data:
             raise ValueError("--resume continues a run with its own config: give no --data or --set")
@@ -75,7 +79,7 @@ def cmd_evaluate_model(args):
     model, params, cfg = train.load_run(args.model)
     root = args.data or cfg.data
     rec = train.model_inputs(data.load(root), cfg.model)
-    run_config = train._read_json(os.path.join(args.model, "config.json"))
+    run_config = train.read_json(os.path.join(args.model, "config.json"))
     held, which = metrics.held_out(rec, cfg, run_config)
     m = metrics.evaluate(model, params, held, seed=args.seed)
     m.update({"model": args.model, "variant": cfg.model.variant, "data": root, "evaluated_on": which})
@@ -99,16 +103,104 @@ def cmd_dream(args):
     print(f"wrote {args.out}")
 
 
+def cmd_learn(args):
+    from dreamjax import config as C
+    from dreamjax.dream import train
+    from dreamjax.learn import common, run
+
+    if args.resume and os.path.exists(os.path.join(args.out, "config.json")):
+        if args.overrides or args.model or args.algo or args.task or args.starts:
+            raise ValueError("--resume continues a run with its own config: give only --out")
+        cfg = C.from_dict(common.LearnConfig, train.read_json(os.path.join(args.out, "config.json"))["config"])
+    else:
+        given = {k: v for k, v in dict(model=args.model, algo=args.algo, task=args.task, starts=args.starts).items()
+                 if v is not None}
+        cfg = C.apply_overrides(common.LearnConfig(**given), args.overrides)
+    last = run.learn(args.out, cfg, resume=args.resume, progress=not args.quiet)
+    if last:
+        print(f"{args.out}: {cfg.algo} ({cfg.task}, {cfg.starts} starts) after {last['update']} updates: mean dreamed "
+              f"return {last['return']:.2f}" + (f", goal rate {last['goal_rate']:.2f}" if "goal_rate" in last else ""))
+    else:
+        print(f"{args.out}: {cfg.algo} needs no learning; its config is saved for evaluate")
+
+
+def cmd_evaluate(args):
+    from dreamjax import data, draw
+    from dreamjax.dream import metrics, train
+    from dreamjax.evaluate import common, offline, online
+    from dreamjax.learn import run
+
+    cfg, model, mparams, policy, pparams = run.load_policy(args.policy)
+    mrun = run.model_path(args.policy)
+    mcfg = model.cfg
+    if args.mode == "offline":
+        if args.targets or args.obstacle or args.export:
+            raise ValueError("--targets, --obstacle and --export are for --mode online; offline dreams on the "
+                             "recording's frames")
+        model_cfg = train.load_run_config(mrun)[0]
+        root = args.data or model_cfg.data
+        rec = train.model_inputs(data.load(root), mcfg)
+        rec, which = metrics.held_out(rec, model_cfg, train.read_json(os.path.join(mrun, "config.json")))
+        result = offline.evaluate(model, mparams, policy, pparams, rec, cfg.task, args.trials, args.seed)
+        result.update({"data": root, "evaluated_on": which})
+        tag, layout = os.path.basename(os.path.normpath(root)), rec.manifest.get("world", {})
+    else:
+        from dreamjax.world import office
+
+        targets = args.targets or office.SEEN_TARGETS
+        if args.export:
+            decide = online.export_decider(args.export)
+        else:
+            decide = online.jax_decider(model, mparams, policy, pparams, args.seed)
+        result = online.evaluate(decide, cfg.task, args.trials, args.seed, targets, args.obstacle, mcfg.image_size,
+                                 occupancy=mcfg.variant == "occupancy", progress=not args.quiet)
+        result.update({"targets": list(targets), "obstacle": args.obstacle, "through_export": args.export})
+        tag = {office.SEEN_TARGETS: "seen", office.UNSEEN_TARGETS: "unseen"}.get(tuple(targets), "custom")
+        tag += "_obstacle" if args.obstacle else ""
+        with office.OfficeWorld(image_size=16, targets=targets, obstacle=args.obstacle) as w:
+            layout = w.layout()
+    result.update({"policy": args.policy, "algo": cfg.algo, "seed": args.seed})
+    out_json = args.json or os.path.join(args.policy, f"eval_{args.mode}_{cfg.task}_{tag}.json")
+    out_png = args.plot or os.path.splitext(out_json)[0] + ".png"
+    data.write_json(out_json, result)
+    draw.save(out_png, common.trajectory_picture(result, layout, f"{cfg.algo} {cfg.task} {args.mode} ({tag})"))
+    extra = f", mean final gap {result['mean_distance_m']:.2f} m"
+    print(f"{args.policy}: {args.mode} {cfg.task}: success {100 * result['success_rate']:.1f}% of "
+          f"{result['trials']} trials{extra}, {result['mean_steps']:.1f} steps on average")
+    print(f"wrote {out_json} and {out_png}")
+
+
+def cmd_export(args):
+    from dreamjax import export
+
+    meta = export.export(args.policy, args.out, model_run=args.model)
+    n = len(meta["arrays"])
+    print(f"wrote {args.out} ({n} arrays) and {os.path.splitext(args.out)[0]}.json; run it on the robot with "
+          f"`python -m dreamjax.robot --weights {args.out} --camera 0`")
+
+
 def cmd_bench(args):
     from dreamjax import bench, data
 
     if args.what == "train-model":
-        r = bench.bench_train_model(batch=args.batch, steps=args.steps, variant=args.variant, plain=not args.no_plain)
+        r = bench.bench_train_model(batch=args.batch or 64, steps=args.steps or 5, variant=args.variant,
+                                    plain=not args.no_plain)
         print(f"train step, {r['variant']} model, batch {r['batch']}: {r['fast_pairs_per_s']:.0f} pairs/s "
               f"({r['fast_step_s'] * 1000:.0f} ms/step) in the matmul forms")
         if "plain_step_s" in r:
             print(f"  plain lax.conv forms: {r['plain_pairs_per_s']:.1f} pairs/s; matmul forms {r['speedup']:.1f}x faster")
         print(f"  the paper's schedule (20 epochs x 5,000 actions) at this rate: {r['paper_schedule_s'] / 60:.1f} min")
+    if args.what == "rollout":
+        r = bench.bench_rollout(batch=args.batch or 256, steps=args.steps or 30, big_batch=args.big_batch,
+                                cmaes_generation=not args.no_cmaes)
+        print(f"dream rollout, conv model, {r['flops_per_transition'] / 1e6:.1f} MFLOP per transition; large float32 "
+              f"matmul here: {r['matmul_flops_per_s'] / 1e9:.0f} GFLOP/s")
+        for name in ("", "_big"):
+            print(f"  batch {r['batch' + name]:>5} x {r['steps']} steps: {r['transitions_per_s' + name]:,.0f} "
+                  f"transitions/s = {100 * r['roofline_fraction' + name]:.0f}% of the matmul roofline")
+        if "cmaes_generation_s" in r:
+            p, t, h = r["cmaes_shape"]
+            print(f"  one CMA-ES generation ({p} x {t} x {h}): {r['cmaes_generation_s']:.1f} s")
     if args.json:
         data.write_json(args.json, r)
 
@@ -187,11 +279,52 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_dream)
 
+    p = sub.add_parser("learn", help="learn a policy in the dream (REINFORCE, actor-critic, CMA-ES, MPC, constant)",
+                       description="Learn a policy entirely inside a trained dreaming model (paper Section 5, 6.3).")
+    p.add_argument("--model", help="train-model run folder, e.g. runs/conv")
+    p.add_argument("--algo", choices=["reinforce", "actor-critic", "cmaes", "mpc", "constant"])
+    p.add_argument("--task", choices=["approach", "avoid"])
+    p.add_argument("--starts", choices=["random", "real", "combined"], help="dream start states (default combined)")
+    p.add_argument("--out", required=True, help="policy run folder, e.g. runs/conv-ac")
+    p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help="config overrides, e.g. rl.iterations=2000 rl.lr=0.01 cmaes.population=128 seed=1")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run from its last checkpoint")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_learn)
+
+    p = sub.add_parser("evaluate", help="evaluate a policy offline (dead reckoning) or online (closed loop)",
+                       description="Evaluate a learned policy (paper Section 6.4): offline from recorded frames with "
+                                   "dead reckoning, or online in the PyBullet office.")
+    p.add_argument("--policy", required=True, help="learn run folder, e.g. runs/conv-ac")
+    p.add_argument("--mode", choices=["offline", "online"], default="offline")
+    p.add_argument("--trials", type=int, default=500)
+    p.add_argument("--data", help="offline: recording with poses (default: the model's validation episodes)")
+    p.add_argument("--targets", type=_targets, default=None,
+                   help="online: 'seen' (default), 'unseen', or comma-separated names / URDF paths")
+    p.add_argument("--obstacle", action="store_true", help="online: the obstacle world (Table VIII)")
+    p.add_argument("--export", help="online: act through this exported policy.npz (dreamjax.robot, numpy) "
+                                    "instead of the JAX model")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", help="result file (default: <policy>/eval_<mode>_<task>_<tag>.json)")
+    p.add_argument("--plot", help="top-down trajectory picture (default: beside the JSON, .png)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("export", help="export a policy as numpy weights for the robot (policy.npz + policy.json)",
+                       description="Export the encoder (mean path), the actor and the goal detector as float32 "
+                                   "numpy arrays for dreamjax.robot.")
+    p.add_argument("--policy", required=True, help="learn run folder, e.g. runs/conv-ac")
+    p.add_argument("--model", help="its train-model run folder (checked against the one it was learned in)")
+    p.add_argument("--out", required=True, help="weights file, e.g. policy.npz (the .json goes beside it)")
+    p.set_defaults(func=cmd_export)
+
     p = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)",
                        description="Benchmarks; each compares forms measured in the same process.")
-    p.add_argument("what", choices=["train-model"])
-    p.add_argument("--batch", type=int, default=64)
-    p.add_argument("--steps", type=int, default=5)
+    p.add_argument("what", choices=["train-model", "rollout"])
+    p.add_argument("--batch", type=int, help="train-model: 64; rollout: 256 trajectories")
+    p.add_argument("--steps", type=int, help="train-model: timed steps (5); rollout: horizon (30)")
+    p.add_argument("--big-batch", type=int, default=4096, help="rollout: the second, large batch")
+    p.add_argument("--no-cmaes", action="store_true", help="rollout: skip timing a CMA-ES generation")
     p.add_argument("--variant", default="conv")
     p.add_argument("--no-plain", action="store_true", help="skip the (slow) plain lax.conv measurement")
     p.add_argument("--json", help="write the numbers to this JSON file")

@@ -1,5 +1,11 @@
 """Benchmarks, ``python -m dreamjax bench <what>``: ratios measured side by side.
 
+``rollout``: dreamed transitions per second of the compiled rollout (sampling actor,
+goal detector, transition) at two batch sizes, the FLOP/s of a large float32 matmul
+measured in the same process, and the roofline fraction: useful FLOPs per transition
+(from the layer sizes, :func:`transition_flops`) x transitions/s / matmul FLOP/s;
+plus the time of one CMA-ES generation (population x trajectories x horizon).
+
 ``train-model``: examples (pairs) per second of one jitted training step of the
 dreaming model (Eq. 4 with Adam), in the matmul forms of ``model/layers.py`` and in
 the plain ``lax.conv`` forms, in the same process on the same random batch; plus
@@ -15,6 +21,7 @@ import jax
 import numpy as np
 
 from dreamjax.rng import make_key
+from dreamjax.dream import rollout as R
 from dreamjax.dream import train
 from dreamjax.model.dreaming import DreamingModel, ModelConfig
 
@@ -51,4 +58,74 @@ def bench_train_model(batch: int = 64, steps: int = 5, variant: str = "conv", pl
     if plain:
         plain_s = time_train_step(dataclasses.replace(cfg, fast=False), batch, max(2, steps // 2))
         out.update({"plain_step_s": plain_s, "plain_pairs_per_s": batch / plain_s, "speedup": plain_s / fast_s})
+    return out
+
+
+def conv_macs(k: int, cin: int, cout: int, grid: int, same: bool) -> int:
+    """Multiply-adds of a k x k stride-1 conv on a grid x grid map, counting only taps
+    that fall inside the map (SAME) or the one full-size output (VALID, k == grid)."""
+    if not same:
+        return (grid - k + 1) ** 2 * k * k * cin * cout
+    lo = (k - 1) // 2
+    taps = sum(sum(0 <= y + d - lo < grid for d in range(k)) for y in range(grid)) ** 2
+    return taps * cin * cout
+
+
+def transition_flops(cfg: ModelConfig, hidden: int = 32) -> int:
+    """Useful FLOPs (2 x multiply-adds) of one dreamed step of the conv model: the actor,
+    G(a) + F (Appendix A), and the goal detector on the new state."""
+    g, c = cfg.grid, cfg.state_channels
+    macs = conv_macs(g, c, hidden, g, False) + hidden * 3  # actor
+    macs += 3 * 64 + 64 * 128  # action fc layers
+    macs += conv_macs(3, 32, 32, g, True) + conv_macs(1, 32, 64, g, True)  # action convs
+    macs += conv_macs(3, c + 64, 512, g, True) + conv_macs(1, 512, 512, g, True)
+    macs += conv_macs(3, 512, 256, g, True) + conv_macs(1, 256, c, g, True)  # F
+    macs += conv_macs(min(2, g), c, 32, g, False) + 32 * (g - min(2, g) + 1) ** 2  # R
+    return 2 * macs
+
+
+def _best_time(fn, *args, repeats: int = 3) -> float:
+    jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return float(min(times))
+
+
+def matmul_flops_per_s(sizes=(1024, 2048, 4096)) -> float:
+    """The best FLOP/s of square float32 matmuls of these sizes (the roofline)."""
+    best = 0.0
+    for n in sizes:
+        x = jax.random.normal(make_key(0), (n, n), dtype=np.float32)
+        best = max(best, 2 * n**3 / _best_time(jax.jit(lambda a: a @ a), x))
+    return best
+
+
+def bench_rollout(batch: int = 256, steps: int = 30, big_batch: int = 4096, cmaes_generation: bool = True) -> dict:
+    from dreamjax.learn import cmaes
+    from dreamjax.learn import policy as P
+    from dreamjax.learn.common import LearnConfig
+
+    cfg = ModelConfig()
+    model = DreamingModel(cfg)
+    params = model.init(make_key(0))
+    actor = P.init_actor(make_key(1), cfg.state_shape())
+    dream = jax.jit(lambda k, s0: R.rollout(model, params, P.sample, actor, k, s0, steps).returns)
+    out = {"steps": steps, "flops_per_transition": transition_flops(cfg), "matmul_flops_per_s": matmul_flops_per_s()}
+    for name, b in (("", batch), ("_big", big_batch)):
+        s0 = R.prior_states(model, make_key(2), b)
+        tps = b * steps / _best_time(dream, make_key(3), s0)
+        out[f"batch{name}"] = b
+        out[f"transitions_per_s{name}"] = tps
+        out[f"roofline_fraction{name}"] = tps * out["flops_per_transition"] / out["matmul_flops_per_s"]
+    if cmaes_generation:
+        lc = LearnConfig(algo="cmaes")
+        learner = cmaes.make(model, params, lc)
+        state = jax.jit(learner.init)(make_key(4))
+        s0 = R.prior_states(model, make_key(5), lc.cmaes.trajectories)
+        update = jax.jit(learner.update)
+        out["cmaes_generation_s"] = _best_time(lambda st: update(make_key(6), st, s0)[1]["return"], state, repeats=1)
+        out["cmaes_shape"] = [lc.cmaes.population, lc.cmaes.trajectories, lc.cmaes.horizon]
     return out

@@ -237,52 +237,70 @@ class Recording:
             n_val = min(max(n_val, 1), len(order) - 1)
         return self.subset(order[n_val:]), self.subset(order[:n_val])
 
-    def batches(self, batch_size: int, seed: int | None = 0, drop_last: bool = False):
-        """Yield ``(I_t, a_t, I_t+1, goal_t+1)`` numpy batches over all pairs once.
+    def window_pairs(self, k: int = 1) -> np.ndarray:
+        """Indices of the pairs that start a window of ``k`` consecutive pairs of one episode."""
+        if k < 1:
+            raise ValueError(f"window length must be >= 1, got {k}")
+        p = np.arange(self.num_pairs - k + 1)
+        return p[self.pair_frame[p + k - 1] == self.pair_frame[p] + k - 1]
+
+    def batches(self, batch_size: int, seed: int | None = 0, drop_last: bool = False, k: int = 1):
+        """Yield ``(I_t, a_t, I_t+1, goal_t+1)`` numpy batches over all pairs once (with
+        ``k`` > 1, over the pairs that start a k-step window, see :meth:`pairs`).
 
         Shapes: uint8 (B, H, W, 3), float32 (B, 3), uint8 (B, H, W, 3), bool (B,).
         Shuffled with ``seed``; in order when ``seed`` is None.
         """
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        n = self.num_pairs
-        order = np.arange(n) if seed is None else np.random.default_rng(seed).permutation(n)
+        idx = self.window_pairs(k)
+        n = len(idx)
+        order = idx if seed is None else idx[np.random.default_rng(seed).permutation(n)]
         stop = n - n % batch_size if drop_last else n
         for start in range(0, stop, batch_size):
-            yield self.pairs(order[start : start + batch_size])
+            yield self.pairs(order[start : start + batch_size], k)
 
-    def target_batches(self, batch_size: int, seed: int = 0, drop_last: bool = False):
+    def target_batches(self, batch_size: int, seed: int = 0, drop_last: bool = False, k: int = 1):
         """Yield ``(target_id, batch)`` where every batch comes from one target (for
         target-specific decoders); batch order shuffled with ``seed``."""
         rng = np.random.default_rng(seed)
-        tid = self.target_id[self.pair_frame]
+        starts = self.window_pairs(k)
+        tid = self.target_id[self.pair_frame[starts]]
         chunks = []
         for t in np.unique(tid):
-            idx = rng.permutation(np.flatnonzero(tid == t))
+            idx = starts[rng.permutation(np.flatnonzero(tid == t))]
             stop = len(idx) - len(idx) % batch_size if drop_last else len(idx)
             chunks += [(int(t), idx[s : s + batch_size]) for s in range(0, stop, batch_size)]
         for j in rng.permutation(len(chunks)):
-            yield chunks[j][0], self.pairs(chunks[j][1])
+            yield chunks[j][0], self.pairs(chunks[j][1], k)
 
-    def grouped_batches(self, per_group: int, seed: int = 0):
+    def grouped_batches(self, per_group: int, seed: int = 0, k: int = 1):
         """Yield ``(targets, batch)`` for training target-specific decoders: every batch
         holds ``per_group`` pairs of each target present, grouped in the order of
         ``targets`` (int32 (G,)); G * per_group pairs. Targets with fewer pairs are
         cycled. One pass is num_pairs // (G * per_group) batches."""
         rng = np.random.default_rng(seed)
-        tid = self.target_id[self.pair_frame]
+        starts = self.window_pairs(k)
+        tid = self.target_id[self.pair_frame[starts]]
         targets = np.unique(tid[tid >= 0]).astype(np.int32)
         if len(targets) == 0:
             raise RecordingError(f"{self.root}: no target ids to group by")
-        pools = [rng.permutation(np.flatnonzero(tid == t)) for t in targets]
-        for step in range(self.num_pairs // (per_group * len(targets))):
+        pools = [starts[rng.permutation(np.flatnonzero(tid == t))] for t in targets]
+        for step in range(len(starts) // (per_group * len(targets))):
             span = np.arange(step * per_group, (step + 1) * per_group)
-            yield targets, self.pairs(np.concatenate([np.take(p, span, mode="wrap") for p in pools]))
+            yield targets, self.pairs(np.concatenate([np.take(p, span, mode="wrap") for p in pools]), k)
 
-    def pairs(self, idx):
-        """The pairs at indices ``idx``: (I_t, a_t, I_t+1, goal_t+1)."""
+    def pairs(self, idx, k: int = 1):
+        """The pairs at indices ``idx``: (I_t, a_t, I_t+1, goal_t+1); with ``k`` > 1 (each
+        index must start a k-step window) also the rest of the window:
+        a_t+1..t+k-1 (B, k-1, 3), I_t+2..t+k (B, k-1, H, W, 3), goal_t+2..t+k (B, k-1)."""
         f = self.pair_frame[idx]
-        return self.images[f], self.actions[idx], self.images[f + 1], self.goal[f + 1]
+        out = (self.images[f], self.actions[idx], self.images[f + 1], self.goal[f + 1])
+        if k == 1:
+            return out
+        j = np.arange(1, k)
+        return out + (self.actions[np.asarray(idx)[:, None] + j], self.images[f[:, None] + 1 + j],
+                      self.goal[f[:, None] + 1 + j])
 
 
 def load(root: str) -> Recording:

@@ -124,6 +124,34 @@ class MapCanvas:
             put_text(self.img, label, (c[0] + 6, c[1] - 6), 0.35)
 
 
+def line_plot(series: dict, title_text: str = "", xlabel: str = "", size=(520, 300)) -> np.ndarray:
+    """A line plot of ``{name: ys}`` (each a 1-D sequence, x = 1..len) on a BGR canvas,
+    one colour per series, with the y range and the last value of each written on it."""
+    w, h = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    left, right, top, bottom = 56, 12, 24, 34
+    ys = [np.asarray(v, np.float64) for v in series.values()]
+    finite = np.concatenate([y[np.isfinite(y)] for y in ys]) if ys else np.zeros(1)
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    if hi - lo < 1e-9:
+        lo, hi = lo - 1.0, hi + 1.0
+    n = max(len(y) for y in ys) if ys else 1
+    cv2.rectangle(img, (left, top), (w - right, h - bottom), (150, 150, 150), 1)
+    put_text(img, f"{hi:.3g}", (4, top + 8))
+    put_text(img, f"{lo:.3g}", (4, h - bottom))
+    put_text(img, xlabel + f" (1..{n})", (left, h - 10))
+    put_text(img, title_text, (left, 16), 0.45)
+    for i, (name, y) in enumerate(zip(series, ys)):
+        color = PALETTE[i % len(PALETTE)]
+        xs = left + (np.arange(len(y)) / max(n - 1, 1)) * (w - left - right)
+        py = (h - bottom) - (np.nan_to_num(y, nan=lo) - lo) / (hi - lo) * (h - top - bottom)
+        pts = np.stack([xs, py], axis=1).round().astype(np.int32)
+        cv2.polylines(img, [pts], False, color, 1, cv2.LINE_AA)
+        last = f"{name}: {y[-1]:.3g}" if len(y) else name
+        put_text(img, last, (w - right - 150, top + 14 + 14 * i), 0.38, color)
+    return img
+
+
 def save(path: str, img_bgr: np.ndarray) -> None:
     """Write a picture; the file type follows the extension."""
     folder = os.path.dirname(os.path.abspath(path))

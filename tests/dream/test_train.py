@@ -46,17 +46,17 @@ def test_loss_falls_on_a_tiny_recording(tiny_recording, tmp_path):
 
 def test_resume_equals_an_uninterrupted_run(trained, tiny_recording, tmp_path, monkeypatch):
     run = str(tmp_path / "resumed")
-    real_prune = train._prune_checkpoints
+    real_prune = train.prune_checkpoints
 
     def interrupt(*args, **kw):
         real_prune(*args, **kw)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(train, "_prune_checkpoints", interrupt)
+    monkeypatch.setattr(train, "prune_checkpoints", interrupt)
     with pytest.raises(KeyboardInterrupt):
         train.train(run, tiny_cfg(tiny_recording, "train.epochs=2"), progress=False)
     assert json.load(open(os.path.join(run, "state.json")))["epoch"] == 1
-    monkeypatch.setattr(train, "_prune_checkpoints", real_prune)
+    monkeypatch.setattr(train, "prune_checkpoints", real_prune)
     with pytest.raises(train.TrainingError, match="already holds a run; pass --resume"):
         train.train(run, tiny_cfg(tiny_recording, "train.epochs=2"), progress=False)
     train.train(run, tiny_cfg(tiny_recording, "train.epochs=2"), resume=True, progress=False)

@@ -1,29 +1,140 @@
-"""The dream: rolling states forward through the learned transition (paper Section 5).
+"""The dream: trajectories rolled through the learned model (paper Section 5, Fig. 5).
 
-``open_loop`` replays a given action sequence from start states with ``lax.scan``
-(used to compare dreams with real trajectories, paper Fig. 4).
+:func:`rollout` is one pure function: B trajectories of up to T steps, ``lax.scan``
+over time and batched over trajectories; it vmaps over policy parameters (a CMA-ES
+population) and over keys (seeds). Each step
+
+    a_t ~ pi(a | s_t),  s_t+1 = f(s_t, a_t),  r_t = reward(H(s_t+1), a_t),
+
+and a trajectory ends when the goal detector fires, H(s) > 0.5 (or at T). Steps after
+the end are masked (mask 0, reward 0) and the state is held. A trajectory whose start
+state already is a goal takes no step. Given ``actions`` instead of a policy it runs
+open loop (real-vs-dreamed comparisons, Fig. 4; MPC's candidate sequences).
+
+Rewards (Section 6.3): approach R = +100 when H(s_t+1) > 0.5, else -1; avoid
+R = d_v (metres) per step, and -100 when H(s_t+1) > 0.5.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from dreamjax.model.dreaming import DreamingModel
+from dreamjax.rng import make_key
+
+TASKS = ("approach", "avoid")
+STARTS = ("random", "real", "combined")
+GOAL_THRESHOLD = 0.5
+GOAL_REWARD = 100.0
+
+
+def check_task(task: str) -> str:
+    if task not in TASKS:
+        raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+    return task
+
+
+def reward(task: str, hit, action):
+    """Per-step reward (B,) from the goal hit (B,) bool and the action (B, 3)."""
+    if task == "approach":
+        return jnp.where(hit, GOAL_REWARD, -1.0)
+    return action[..., 1] / 100.0 - GOAL_REWARD * hit
+
+
+class Dream(NamedTuple):
+    """One batch of dreamed trajectories. T steps, B trajectories.
+
+    actions (B, T, 3) physical; u (B, T, 3) the policy's pre-squash samples;
+    rewards (B, T), zero where masked; mask (B, T), 1 where step t was taken;
+    goal (B, T+1) H(s_t); states (B, T+1, *state) or None (``keep_states=False``).
+    """
+
+    actions: jax.Array
+    u: jax.Array
+    rewards: jax.Array
+    mask: jax.Array
+    goal: jax.Array
+    states: jax.Array | None
+
+    @property
+    def returns(self):
+        """Undiscounted return per trajectory (..., B)."""
+        return self.rewards.sum(axis=-1)
+
+
+def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizon: int = 30,
+            task: str = "approach", actions=None, terminate: bool = True, keep_states: bool = False) -> Dream:
+    """Dream B trajectories from s0 (B, *state).
+
+    ``policy(policy_params, key, s) -> (actions (B, 3) physical, u (B, 3))``; or
+    ``actions`` (B, T, 3) to run open loop (then ``policy`` may be None and T is
+    taken from ``actions``). ``terminate=False`` runs all T steps regardless of H.
+    """
+    check_task(task)
+    b = s0.shape[0]
+    if actions is not None:
+        horizon = actions.shape[1]
+        xs = jnp.swapaxes(actions.astype(jnp.float32), 0, 1)
+    else:
+        xs = None
+    keys = jax.random.split(key, horizon)
+    g0 = model.goal_prob(params, s0)
+    alive0 = (g0 <= GOAL_THRESHOLD) if terminate else jnp.ones((b,), bool)
+
+    def step(carry, inp):
+        s, alive = carry
+        k, given = inp
+        if given is None:
+            a, u = policy(policy_params, k, s)
+        else:
+            a, u = given, jnp.zeros_like(given)
+        s_next = model.step(params, s, a)
+        g = model.goal_prob(params, s_next)
+        hit = g > GOAL_THRESHOLD
+        m = alive.astype(jnp.float32)
+        r = reward(task, hit, a) * m
+        alive_next = alive & ~hit if terminate else alive
+        keep = alive.reshape((b,) + (1,) * (s.ndim - 1))
+        s_next = jnp.where(keep, s_next, s)
+        out = (a, u, r, m, g, s_next if keep_states else None)
+        return (s_next, alive_next), out
+
+    _, (a, u, r, m, g, states) = jax.lax.scan(step, (s0, alive0), (keys, xs))
+    t_first = lambda x: None if x is None else jnp.swapaxes(x, 0, 1)
+    goal = jnp.concatenate([g0[:, None], t_first(g)], axis=1)
+    if keep_states:
+        states = jnp.concatenate([s0[:, None], t_first(states)], axis=1)
+    return Dream(t_first(a), t_first(u), t_first(r), t_first(m), goal, states)
 
 
 def open_loop(model: DreamingModel, params, s0, actions):
-    """States s_0..s_T under ``actions``: s0 (B, *state), actions (B, T, 3) physical
-    units -> (B, T+1, *state)."""
-
-    def step(s, a):
-        s_next = model.step(params, s, a)
-        return s_next, s_next
-
-    _, states = jax.lax.scan(step, s0, jnp.swapaxes(actions, 0, 1))
-    return jnp.concatenate([s0[:, None], jnp.swapaxes(states, 0, 1)], axis=1)
+    """States s_0..s_T under ``actions`` (B, T, 3), ignoring the goal detector:
+    (B, T+1, *state)."""
+    d = rollout(model, params, None, None, make_key(0), s0, actions=actions,
+                terminate=False, keep_states=True)
+    return d.states
 
 
 def prior_states(model: DreamingModel, key, n: int):
     """n start states from the prior N(0, 1) (Section 5)."""
     return jax.random.normal(key, (n, *model.cfg.state_shape()))
+
+
+def start_states(key, n: int, starts: str, bank, mix: float = 0.5):
+    """n dream start states (n, *state): ``random`` from N(0, 1), ``real`` drawn from
+    ``bank`` (N, *state), the encodings Enc(I) of recorded images, or ``combined``: a
+    fraction ``mix`` random, the rest real (paper Table III)."""
+    if starts not in STARTS:
+        raise ValueError(f"starts must be one of {STARTS}, got {starts!r}")
+    k1, k2 = jax.random.split(key)
+    prior = jax.random.normal(k1, (n, *bank.shape[1:]))
+    if starts == "random":
+        return prior
+    real = bank[jax.random.randint(k2, (n,), 0, bank.shape[0])]
+    if starts == "real":
+        return real
+    n_random = int(round(mix * n))
+    return jnp.concatenate([prior[:n_random], real[n_random:]])

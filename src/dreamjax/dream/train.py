@@ -62,6 +62,7 @@ class TrainConfig:
     stop_grad_target: bool = True
     goal_pos_weight: float = 0.0  # 0: (1 - p) / p from the training goal fraction
     val_fraction: float = 0.1
+    rollout_steps: int = 1  # k > 1: also train f and R on k-step open-loop predictions (beyond the paper)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,10 +91,28 @@ def _weighted_bce(logit, label, pos_weight):
     return jnp.mean(pos_weight * label * jax.nn.softplus(-logit) + (1 - label) * jax.nn.softplus(logit))
 
 
+def rollout_terms(model: DreamingModel, params, f, batch, pos_weight):
+    """Multi-step terms (``train.rollout_steps`` k > 1, beyond the paper's one-step
+    Eq. 3): from the first prediction f = f(s_t, a_t), keep stepping open loop with
+    a_t+1..t+k-1 and add, for each predicted state, its L2 distance to Enc(I_t+j) (held
+    fixed) and the goal loss of R on it (labels goal_t+j), so that dreams stay on the
+    encoder's states and R recognises goals in dreamed states. Means over the k-1 steps."""
+    a_more, i_more, g_more = batch[4:]
+    b, k1 = a_more.shape[:2]
+    x = i_more.reshape(b * k1, *i_more.shape[2:]).astype(jnp.float32) / 255.0
+    targets = jax.lax.stop_gradient(model.state(params, x)).reshape(b, k1, *f.shape[1:])
+    state, goal = 0.0, 0.0
+    for j in range(k1):
+        f = model.step(params, f, a_more[:, j])
+        state = state + jnp.mean(_sse(f, targets[:, j])) / k1
+        goal = goal + _weighted_bce(model.goal_logit(params, jax.lax.stop_gradient(f)), g_more[:, j], pos_weight) / k1
+    return state, goal
+
+
 def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_weight, target=None):
     """Eq. (4) plus the goal detector's loss. ``batch`` = (I_t, a_t, I_t+1, goal_t+1)
     with uint8 images (B, S, S, 3). Returns (loss, named losses)."""
-    i_t, a_t, i_t1, g_t1 = batch
+    i_t, a_t, i_t1, g_t1 = batch[:4]
     x_t, x_t1 = i_t.astype(jnp.float32) / 255.0, i_t1.astype(jnp.float32) / 255.0
     sg = jax.lax.stop_gradient
     mu, log_var = model.encode(params, x_t)
@@ -106,7 +125,11 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         goal = _weighted_bce(model.goal_logit(params, mu1), g_t1, pos_weight) + \
             _weighted_bce(model.goal_logit(params, sg(f)), g_t1, pos_weight)
         loss = goal + tc.future_weight * state
-        return loss, {"loss": loss, "state": state, "goal": goal}
+        named = {"state": state, "goal": goal}
+        if len(batch) > 4:
+            named["rollout_state"], named["rollout_goal"] = rollout_terms(model, params, f, batch, pos_weight)
+            loss = loss + tc.future_weight * named["rollout_state"] + named["rollout_goal"]
+        return loss, {"loss": loss, **named}
     s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
     if model.cfg.variant == "e2c":
         return e2c_loss(model, tc, params, batch, (x_t, x_t1), (mu, log_var, s), pos_weight)
@@ -126,8 +149,11 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
         _weighted_bce(model.goal_logit(params, sg(f)), g_t1, pos_weight)
     loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + goal
-    return loss, {"loss": loss, "recon": recon, "kl": kl, "state": state, "future_recon": future_recon,
-                  "goal": goal}
+    named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
+    if len(batch) > 4:
+        named["rollout_state"], named["rollout_goal"] = rollout_terms(model, params, f, batch, pos_weight)
+        loss = loss + tc.future_weight * named["rollout_state"] + named["rollout_goal"]
+    return loss, {"loss": loss, **named}
 
 
 def e2c_loss(model, tc, params, batch, images, posterior, pos_weight):
@@ -135,7 +161,7 @@ def e2c_loss(model, tc, params, batch, images, posterior, pos_weight):
     of I_t+1 from the predicted z^_t+1, KL(q(z_t) || N(0, 1)), and
     KL(Q^(z^_t+1) || q(z_t+1 | I_t+1)) with Q^ = N(A z_t + B u + o, A Sigma_t A^T),
     A, B, o computed at the sample z_t ~ q(z_t | I_t)."""
-    _, a_t, _, g_t1 = batch
+    _, a_t, _, g_t1 = batch[:4]
     x_t, x_t1 = images
     mu, log_var, z = posterior
     sg = jax.lax.stop_gradient
@@ -187,9 +213,10 @@ def _checkpointer():
     return ocp.StandardCheckpointer()
 
 
-def save_checkpoint(run: str, epoch: int, params, opt_state) -> str:
-    """Write ``checkpoints/epoch_NNNN/{params,opt_state}`` (Orbax, atomic per item)."""
-    path = os.path.abspath(os.path.join(run, "checkpoints", f"epoch_{epoch:04d}"))
+def save_checkpoint(run: str, step: int, params, opt_state, prefix: str = "epoch") -> str:
+    """Write ``checkpoints/<prefix>_NNNN/{params,opt_state}`` (Orbax, atomic per item).
+    Learners store their actor as ``params`` and their whole state as ``opt_state``."""
+    path = os.path.abspath(os.path.join(run, "checkpoints", f"{prefix}_{step:04d}"))
     if os.path.exists(path):
         shutil.rmtree(path)
     ckpt = _checkpointer()
@@ -248,22 +275,26 @@ def restore_checkpoint(path: str, params_like, opt_state_like=None):
     return out
 
 
-def _read_json(path: str):
+def read_json(path: str):
     with open(path) as f:
         return json.load(f)
 
 
-def load_run(run: str):
-    """(model, params, config) of a trained run folder, from its last good checkpoint."""
+def load_run_config(run: str) -> tuple[DreamConfig, dict]:
+    """(config, state.json) of a trained run folder."""
     cfg_path, state_path = os.path.join(run, "config.json"), os.path.join(run, "state.json")
     for p in (cfg_path, state_path):
         if not os.path.isfile(p):
             raise TrainingError(f"{p} not found: is {run} a train-model output folder (and did it finish an epoch)?")
     try:
-        cfg = C.from_dict(DreamConfig, _read_json(cfg_path)["config"])
-        state = _read_json(state_path)
+        return C.from_dict(DreamConfig, read_json(cfg_path)["config"]), read_json(state_path)
     except (ValueError, KeyError, TypeError) as e:
         raise TrainingError(f"{run}: unreadable run files ({e})") from None
+
+
+def load_run(run: str):
+    """(model, params, config) of a trained run folder, from its last good checkpoint."""
+    cfg, state = load_run_config(run)
     model = DreamingModel(cfg.model)
     params_like = jax.eval_shape(model.init, make_key(0))
     params = restore_checkpoint(os.path.join(run, state["checkpoint"]), params_like)["params"]
@@ -275,13 +306,14 @@ def _batches(rec: data.Recording, cfg: DreamConfig, epoch: int, drop_last: bool)
     an equal share of every target, each decoded by its own decoder in one pass;
     validation batches hold one target each."""
     seed = int(np.random.SeedSequence([cfg.seed, epoch]).generate_state(1)[0])
+    k = cfg.train.rollout_steps
     if cfg.model.variant == "tsd" and drop_last:
         n_targets = len(np.unique(rec.target_id[rec.target_id >= 0]))
-        yield from rec.grouped_batches(max(1, cfg.train.batch // n_targets), seed=seed)
+        yield from rec.grouped_batches(max(1, cfg.train.batch // n_targets), seed=seed, k=k)
     elif cfg.model.variant == "tsd":
-        yield from rec.target_batches(cfg.train.batch, seed=seed, drop_last=drop_last)
+        yield from rec.target_batches(cfg.train.batch, seed=seed, drop_last=drop_last, k=k)
     else:
-        for b in rec.batches(cfg.train.batch, seed=seed, drop_last=drop_last):
+        for b in rec.batches(cfg.train.batch, seed=seed, drop_last=drop_last, k=k):
             yield 0, b
 
 
@@ -292,6 +324,10 @@ def _mean(ms):
 def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     """Fill data-dependent fields (image size, target count) and check the recording fits."""
     size = rec.image_size
+    if cfg.train.rollout_steps < 1:
+        raise TrainingError(f"train.rollout_steps must be >= 1, got {cfg.train.rollout_steps}")
+    if cfg.train.rollout_steps > 1 and cfg.model.variant == "e2c":
+        raise TrainingError("train.rollout_steps > 1 is not implemented for the e2c variant (its loss is E2C's bound)")
     if size[0] != size[1]:
         raise TrainingError(f"{rec.root}: images are {size[1]}x{size[0]}; the model needs square frames")
     model = cfg.model
@@ -346,13 +382,13 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
 
     start, history = 0, []
     if resume and os.path.exists(state_path):
-        saved = C.from_dict(DreamConfig, _read_json(os.path.join(run, "config.json"))["config"])
+        saved = C.from_dict(DreamConfig, read_json(os.path.join(run, "config.json"))["config"])
         if saved != cfg:
             raise TrainingError(f"{run}: --resume with a different config than the run's config.json")
-        state = _read_json(state_path)
+        state = read_json(state_path)
         restored = restore_checkpoint(os.path.join(run, state["checkpoint"]), params, opt_state)
         params, opt_state, start = restored["params"], restored["opt_state"], state["epoch"]
-        history = _read_json(os.path.join(run, "metrics.json"))["epochs"][:start]
+        history = read_json(os.path.join(run, "metrics.json"))["epochs"][:start]
     else:
         os.makedirs(run, exist_ok=True)
         data.write_json(os.path.join(run, "config.json"), {
@@ -388,7 +424,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
         ckpt = save_checkpoint(run, epoch + 1, params, opt_state)
         data.write_json(os.path.join(run, "metrics.json"), {"epochs": history})
         data.write_json(state_path, {"epoch": epoch + 1, "checkpoint": os.path.relpath(ckpt, run)})
-        _prune_checkpoints(run, keep=os.path.basename(ckpt))
+        prune_checkpoints(run, keep=os.path.basename(ckpt))
         if progress:
             v = entry["val"].get("loss")
             tqdm.write(f"epoch {epoch + 1}: train loss {entry['train']['loss']:.4g}"
@@ -397,10 +433,10 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
     return history[-1] if history else {}
 
 
-def _prune_checkpoints(run: str, keep: str, n: int = 2):
-    """Keep the newest ``n`` epoch checkpoints (the one in state.json among them)."""
+def prune_checkpoints(run: str, keep: str, n: int = 2, prefix: str = "epoch"):
+    """Keep the newest ``n`` checkpoints (the one in state.json among them)."""
     folder = os.path.join(run, "checkpoints")
-    names = sorted(d for d in os.listdir(folder) if d.startswith("epoch_"))
+    names = sorted(d for d in os.listdir(folder) if d.startswith(prefix + "_"))
     for d in names[:-n]:
         if d != keep:
             shutil.rmtree(os.path.join(folder, d), ignore_errors=True)

@@ -104,13 +104,17 @@ def goal_gap(pose, target_xy, target_radius) -> float:
     return d - ROBOT_RADIUS - target_radius
 
 
+def bearing(pose, target_xy) -> float:
+    """Angle of the target seen from the robot, radians in [-pi, pi), 0 straight ahead."""
+    b = math.atan2(target_xy[1] - pose[1], target_xy[0] - pose[0]) - pose[2]
+    return (b + math.pi) % (2 * math.pi) - math.pi
+
+
 def goal_flag(pose, target_xy, target_radius) -> bool:
     """The goal: within GOAL_GAP of the target's edge and facing it (paper Section 6.4)."""
     if goal_gap(pose, target_xy, target_radius) > GOAL_GAP:
         return False
-    bearing = math.atan2(target_xy[1] - pose[1], target_xy[0] - pose[0]) - pose[2]
-    bearing = (bearing + math.pi) % (2 * math.pi) - math.pi
-    return abs(bearing) <= math.radians(GOAL_HALF_ANGLE_DEG)
+    return abs(bearing(pose, target_xy)) <= math.radians(GOAL_HALF_ANGLE_DEG)
 
 
 def apply_action(pose, action, blocked=None, substep=SUBSTEP):

@@ -1,0 +1,87 @@
+"""What the offline and online evaluations share (paper Section 6.4, DESIGN.md).
+
+Starts: the robot has the target in its camera's view (|bearing| <= FOV/2) and is not
+already at the goal (gap > 20 cm). Distances are gaps: from the robot's edge to the
+target's bounding circle (``office.goal_gap``). Approach succeeds when the final gap is
+under 20 cm; avoid moves d_v = 20 cm every step, fails if the gap is ever under 20 cm
+along the path, and reports the mean final gap.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from dreamjax import draw
+from dreamjax.world import office
+
+SUCCESS_GAP = office.GOAL_GAP  # m
+AVOID_SPEED = 20.0  # cm per step, forced in the avoid task
+HORIZON = 30
+
+
+def good_start(pose, target_xy, target_radius) -> bool:
+    """Target in view and not yet reached."""
+    return (office.goal_gap(pose, target_xy, target_radius) > SUCCESS_GAP
+            and abs(office.bearing(pose, target_xy)) <= math.radians(office.FOV_DEG / 2))
+
+
+def forced(task: str, a: np.ndarray) -> np.ndarray:
+    """The action the robot executes: for avoid, d_v forced to 20 cm."""
+    if task == "avoid":
+        a = np.array(a, dtype=np.float64)
+        a[..., 1] = AVOID_SPEED
+    return a
+
+
+def target_blocks(target_xy, target_radius):
+    """``blocked(x, y)`` for dead reckoning: True where the robot would overlap the target."""
+    return lambda x, y: office.goal_gap((x, y), target_xy, target_radius) < 0.0
+
+
+def segment_gap(p0, p1, target_xy, target_radius) -> float:
+    """Smallest gap along the straight move from pose p0 to pose p1 (an action turns,
+    moves straight, turns)."""
+    a, b, c = (np.asarray(v[:2], np.float64) for v in (p0, p1, target_xy))
+    d = b - a
+    t = 0.0 if d @ d == 0 else float(np.clip((c - a) @ d / (d @ d), 0.0, 1.0))
+    return float(np.linalg.norm(c - (a + t * d))) - office.ROBOT_RADIUS - float(target_radius)
+
+
+def judge(task: str, final_gap: float, min_gap: float) -> bool:
+    if task == "approach":
+        return final_gap < SUCCESS_GAP
+    return min_gap >= SUCCESS_GAP
+
+
+def summarize(task: str, mode: str, records: list) -> dict:
+    """The JSON result: ``success_rate``, ``mean_distance_m``, ``trials`` and the
+    per-trial records."""
+    ok = [r["success"] for r in records]
+    dist = [r["final_gap_m"] for r in records]
+    return {"task": task, "mode": mode, "trials": len(records),
+            "success_rate": float(np.mean(ok)) if ok else 0.0,
+            "mean_distance_m": float(np.mean(dist)) if dist else float("nan"),
+            "mean_steps": float(np.mean([r["steps"] for r in records])) if records else 0.0,
+            "per_trial": records}
+
+
+def trajectory_picture(result: dict, layout: dict, title: str, max_trials: int = 40) -> np.ndarray:
+    """Top-down map of up to ``max_trials`` trials (paper Fig. 6): each path green when
+    the trial succeeded, red when it failed; start rings with a heading tick; targets
+    as black-edged dots."""
+    recs = result["per_trial"][:max_trials]
+    room = np.asarray(layout.get("room_m", (6.0, 5.0)), np.float64)
+    pts = np.concatenate([np.asarray(r["poses"])[:, :2] for r in recs] + [np.zeros((1, 2)), room[None]])
+    lo, hi = pts.min(0) - 0.3, pts.max(0) + 0.3
+    canvas = draw.MapCanvas(lo, hi, room=False, pixels_per_m=max(30, int(480 / max(hi - lo))))
+    cv2.rectangle(canvas.img, canvas.px(0.0, 0.0), canvas.px(*room), (60, 60, 60), 2)
+    canvas.furniture(layout.get("furniture", []))
+    for r in recs:
+        canvas.target(r["target_xy"], (40, 40, 40), radius_m=r["target_radius_m"])
+    for r in recs:
+        canvas.trajectory(np.asarray(r["poses"]), (60, 170, 60) if r["success"] else (60, 60, 220))
+    text = f"{title}: success {100 * result['success_rate']:.1f}% of {result['trials']}"
+    return draw.title(canvas.img, text + f", mean final gap {result['mean_distance_m']:.2f} m")

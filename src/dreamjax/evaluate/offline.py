@@ -1,0 +1,94 @@
+"""Offline evaluation (paper Section 6.4): real starts, dreamed states, dead reckoning.
+
+Each trial starts from a recorded frame I_0 with a known pose: s_0 = Enc(I_0). The
+policy then acts on dreamed states only, s_t+1 = f(s_t, a_t), for up to 30 steps; the
+approach task stops when the goal detector fires, H(s_t+1) > 0.5, avoid always runs
+30 steps with d_v forced to 20 cm. The chosen actions are dead-reckoned from the
+recorded pose (``office.apply_action``) on the known geometry: the robot cannot drive
+through the target (it stops at contact, as in the world), while walls and furniture,
+whose shapes a real recording does not give, are not modelled. Trials are judged on
+the known target position (see ``evaluate/common.py``).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dreamjax import data
+from dreamjax.dream import rollout as R
+from dreamjax.errors import StageError
+from dreamjax.evaluate import common
+from dreamjax.rng import make_key
+from dreamjax.world import office
+
+
+def start_frames(rec: data.Recording) -> np.ndarray:
+    """Indices of frames that can start a trial: known pose and target, target in view,
+    not at the goal."""
+    if rec.poses is None or np.isnan(rec.target_xy).any() or (rec.target_id < 0).any():
+        raise StageError(f"{rec.root}: offline evaluation needs poses, target_xy and target_id in every episode")
+    radii = target_radii(rec)
+    ok = [i for i in range(len(rec.images))
+          if common.good_start(rec.poses[i], rec.target_xy[i], radii[rec.target_id[i]])]
+    if not ok:
+        raise StageError(f"{rec.root}: no frame has the target in view and away from the goal")
+    return np.asarray(ok)
+
+
+def target_radii(rec: data.Recording) -> list:
+    radii = rec.manifest.get("world", {}).get("target_radii_m")
+    if not radii:
+        raise StageError(f"{rec.root}/manifest.json: no world.target_radii_m; offline evaluation needs the targets' sizes")
+    return radii
+
+
+def dead_reckon(task: str, pose0, actions, mask, target_xy, target_radius) -> dict:
+    """One trial's record from its dreamed actions (T, 3) and step mask (T,)."""
+    pose, poses, min_gap = np.asarray(pose0, np.float64), [np.asarray(pose0, np.float64)], np.inf
+    steps = int(np.sum(mask > 0))
+    for a in actions[:steps]:
+        new, _ = office.apply_action(pose, common.forced(task, a), common.target_blocks(target_xy, target_radius))
+        min_gap = min(min_gap, common.segment_gap(pose, new, target_xy, target_radius))
+        pose = new
+        poses.append(pose)
+    final = float(office.goal_gap(pose, target_xy, target_radius))
+    min_gap = min(min_gap, final)
+    return {"start_pose": [float(v) for v in pose0], "target_xy": [float(v) for v in target_xy],
+            "target_radius_m": float(target_radius), "steps": steps,
+            "actions": np.asarray(actions[:steps], np.float64).round(3).tolist(),
+            "poses": np.asarray(poses).round(4).tolist(), "final_gap_m": final, "min_gap_m": float(min_gap),
+            "success": bool(common.judge(task, final, min_gap))}
+
+
+def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, trials: int = 500, seed: int = 0,
+             horizon: int = common.HORIZON, chunk: int = 100) -> dict:
+    """Run ``trials`` offline trials from frames of ``rec`` drawn with ``seed``."""
+    R.check_task(task)
+    frames = start_frames(rec)
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(frames, size=trials, replace=len(frames) < trials)
+    radii = target_radii(rec)
+
+    def act(pp, key, s):
+        a, u = policy(pp, key, s)
+        return (a.at[:, 1].set(common.AVOID_SPEED) if task == "avoid" else a), u
+
+    @jax.jit
+    def dream(pp, key, images):
+        s0 = model.state(mparams, images)
+        d = R.rollout(model, mparams, act, pp, key, s0, horizon, task, terminate=task == "approach")
+        return d.actions, d.mask
+
+    records = []
+    for c in range(0, trials, chunk):
+        part = idx[c : c + chunk]
+        images = rec.images[np.pad(part, (0, chunk - len(part)), mode="edge")]  # one compiled shape
+        a, m = (np.asarray(x)[: len(part)] for x in dream(pparams, jax.random.fold_in(make_key(seed), c),
+                                                          jnp.asarray(images)))
+        for j, f in enumerate(part):
+            r = dead_reckon(task, rec.poses[f], a[j], m[j], rec.target_xy[f], radii[rec.target_id[f]])
+            records.append({"trial": c + j, "frame": int(f), "episode": int(rec.frame_episode[f]),
+                            "target_id": int(rec.target_id[f]), **r})
+    return common.summarize(task, "offline", records)

@@ -1,0 +1,99 @@
+"""Online evaluation: the closed loop in the PyBullet office (stands in for the paper's
+real-robot trials, Section 6.5).
+
+Each trial resets the world (seeded per trial) until the robot has the target in view
+and away from the goal, then runs frame -> Enc -> policy -> world step for up to 30
+steps. Approach stops when the policy's goal detector fires on the current frame,
+H(Enc(I)) > 0.5; avoid runs 30 steps with d_v forced to 20 cm. Contacts stop the
+robot as in recording. Success rules: ``evaluate/common.py``.
+
+``decide`` is the policy's side of the loop: ``decide(key, image uint8 (H, W, 3)) ->
+(action (3,), goal probability)``. :func:`jax_decider` builds it from the Flax model;
+the exported numpy module provides the same call.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+from tqdm import tqdm
+
+from dreamjax.dream import rollout as R
+from dreamjax.evaluate import common
+from dreamjax.model.dreaming import occupancy_images
+from dreamjax.rng import make_key
+from dreamjax.world import office
+
+MAX_RESETS = 200
+
+
+def jax_decider(model, mparams, policy, pparams, seed: int = 0):
+    """``decide(key_index, image) -> (action (3,), goal probability)`` through JAX."""
+
+    @jax.jit
+    def step(key, images):
+        s = model.state(mparams, images)
+        a, _ = policy(pparams, key, s)
+        return a[0], model.goal_prob(mparams, s)[0]
+
+    base = make_key(seed)
+
+    def decide(i, image):
+        a, g = step(jax.random.fold_in(base, i), image[None])
+        return np.asarray(a, np.float64), float(g)
+
+    return decide
+
+
+def export_decider(weights: str):
+    """``decide`` through the numpy robot module (the world plays the robot)."""
+    from dreamjax.robot import Policy
+
+    policy = Policy.load(weights)
+    return lambda i, image: policy.act(image, rgb=True)
+
+
+def start(world: office.OfficeWorld, rng: np.random.Generator):
+    """Reset until the start is good (target in view, not at the goal)."""
+    for _ in range(MAX_RESETS):
+        obs = world.reset(rng)
+        if common.good_start(world.pose, world.target_xy, world.target_radius):
+            return obs
+    raise RuntimeError(f"no good start in {MAX_RESETS} resets")
+
+
+def frame(obs, occupancy: bool) -> np.ndarray:
+    return occupancy_images(obs.classes[None])[0] if occupancy else obs.image
+
+
+def evaluate(decide, task: str, trials: int = 100, seed: int = 0, targets=office.SEEN_TARGETS,
+             obstacle: bool = False, image_size: int = 64, occupancy: bool = False,
+             horizon: int = common.HORIZON, progress: bool = True) -> dict:
+    """Run ``trials`` closed-loop trials; trial i resets with SeedSequence([seed, i])."""
+    R.check_task(task)
+    records = []
+    with office.OfficeWorld(image_size=image_size, targets=targets, obstacle=obstacle,
+                            segmentation=occupancy) as world:
+        for i in tqdm(range(trials), disable=not progress, desc=f"online {task}", unit="trial", dynamic_ncols=True):
+            obs = start(world, np.random.default_rng(np.random.SeedSequence([seed, i])))
+            txy, rad = world.target_xy.copy(), world.target_radius
+            poses, actions, min_gap, stopped = [world.pose.copy()], [], np.inf, False
+            for t in range(horizon):
+                a, g = decide(i * horizon + t, frame(obs, occupancy))
+                if task == "approach" and g > R.GOAL_THRESHOLD:
+                    stopped = True
+                    break
+                a = common.forced(task, a)
+                before = world.pose.copy()
+                obs = world.step(a)
+                min_gap = min(min_gap, common.segment_gap(before, world.pose, txy, rad))
+                poses.append(world.pose.copy())
+                actions.append(a)
+            final = float(office.goal_gap(world.pose, txy, rad))
+            min_gap = min(min_gap, final)
+            records.append({"trial": i, "target": world.target_names[world.target_id], "target_xy": txy.tolist(),
+                            "target_radius_m": float(rad), "steps": len(actions), "stopped_by_goal": stopped,
+                            "actions": np.asarray(actions).round(3).tolist(),
+                            "poses": np.asarray(poses).round(4).tolist(), "final_gap_m": final,
+                            "min_gap_m": float(min_gap), "success": bool(common.judge(task, final, min_gap))})
+    return common.summarize(task, "online", records)

@@ -1,0 +1,39 @@
+"""Actor-critic in the dream (paper Algorithm 1), batched over trajectories and steps.
+
+    y_t = r_t + gamma (1 - end_t) V(s_t+1),   A_t = y_t - V(s_t)
+    actor:  grad log pi(a_t | s_t) A_t        critic: minimise |V(s_t) - y_t|
+
+``end_t`` is 1 where the goal detector ended the trajectory at step t; at the horizon
+the critic bootstraps (the dream is cut, not ended). y and A are held constant.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from dreamjax.dream import rollout as R
+from dreamjax.learn import policy as P
+from dreamjax.learn.common import LearnConfig, Learner, flat_steps, gradient_learner
+
+
+def loss(params, d, gamma: float):
+    """Actor loss + critic loss, each averaged over the steps taken (mask)."""
+    b, t = d.mask.shape
+    m = d.mask
+    n = jnp.maximum(m.sum(), 1.0)
+    s, u = flat_steps(d)
+    s_next = d.states[:, 1:].reshape(s.shape)
+    v = P.value(params["critic"], s).reshape(b, t)
+    v_next = P.value(params["critic"], s_next).reshape(b, t)
+    end = (d.goal[:, 1:] > R.GOAL_THRESHOLD).astype(jnp.float32)
+    y = jax.lax.stop_gradient(d.rewards + gamma * (1.0 - end) * v_next)
+    adv = jax.lax.stop_gradient((y - v) * m)
+    logp = P.log_prob(params["actor"], s, u).reshape(b, t)
+    actor_loss = -(logp * adv).sum() / n
+    critic_loss = (jnp.abs(v - y) * m).sum() / n
+    return actor_loss + critic_loss, {"actor_loss": actor_loss, "critic_loss": critic_loss}
+
+
+def make(model, mparams, cfg: LearnConfig) -> Learner:
+    return gradient_learner(model, mparams, cfg, loss, critic=True)

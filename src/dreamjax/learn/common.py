@@ -1,0 +1,164 @@
+"""Configs, the learner protocol, and the skeleton the policy-gradient learners share.
+
+Every learner is a :class:`Learner` built for one dreaming model and one config:
+``init(key) -> state`` and ``update(key, state, s0) -> (state, metrics)``, where the
+batch ``s0`` (B, *state) holds the dream's start states, and ``policy(state)`` gives the
+actor parameters to evaluate or export. ``update`` is pure, so the shell scans it in
+chunks (DESIGN.md conventions 3-5).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from dreamjax.dream import rollout as R
+from dreamjax.learn import policy as P
+
+ALGOS = ("reinforce", "actor-critic", "cmaes", "mpc", "constant")
+
+
+@dataclasses.dataclass(frozen=True)
+class RLConfig:
+    """REINFORCE and actor-critic (Appendix B): ``batch`` dreamed trajectories of up to
+    ``horizon`` steps per iteration, Adam ``lr``; ``chunk`` iterations per compiled
+    scan (a checkpoint after each)."""
+
+    iterations: int = 2000
+    batch: int = 256
+    horizon: int = 30
+    lr: float = 0.01
+    gamma: float = 0.99
+    chunk: int = 50
+
+
+@dataclasses.dataclass(frozen=True)
+class CMAESConfig:
+    """CMA-ES (Appendix B): ``population`` candidates, each scored by the mean return
+    of ``trajectories`` dreams; ``form`` 'sep' (diagonal covariance), 'full', or 'auto'
+    (full up to ``full_max_dims`` parameters, DESIGN.md)."""
+
+    population: int = 128
+    generations: int = 50
+    trajectories: int = 256
+    horizon: int = 30
+    std_init: float = 0.05
+    form: str = "auto"
+    full_max_dims: int = 2000
+    chunk: int = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCConfig:
+    """Random-shooting MPC in the dream (Nagabandi et al. 2017): at every step,
+    ``candidates`` uniform random action sequences of ``horizon`` steps are dreamed and
+    the first action of the best one is taken."""
+
+    candidates: int = 64
+    horizon: int = 8
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnConfig:
+    """``python -m dreamjax learn``: ``model`` is a train-model run folder; ``starts``
+    random / real / combined (a fraction ``mix`` of random starts; Table III);
+    ``hidden`` the actor's and critic's hidden width (the paper does not give it)."""
+
+    model: str = ""
+    algo: str = "actor-critic"
+    task: str = "approach"
+    starts: str = "combined"
+    mix: float = 0.5
+    seed: int = 0
+    hidden: int = 32
+    rl: RLConfig = RLConfig()
+    cmaes: CMAESConfig = CMAESConfig()
+    mpc: MPCConfig = MPCConfig()
+
+    def __post_init__(self):
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        R.check_task(self.task)
+        if self.starts not in R.STARTS:
+            raise ValueError(f"starts must be one of {R.STARTS}, got {self.starts!r}")
+        if not 0.0 <= self.mix <= 1.0:
+            raise ValueError(f"mix must be in [0, 1], got {self.mix}")
+        if self.cmaes.form not in ("auto", "sep", "full"):
+            raise ValueError(f"cmaes.form must be auto, sep or full, got {self.cmaes.form!r}")
+        for name, v in (("rl.iterations", self.rl.iterations), ("rl.batch", self.rl.batch),
+                        ("rl.horizon", self.rl.horizon), ("rl.chunk", self.rl.chunk),
+                        ("cmaes.population", self.cmaes.population), ("cmaes.generations", self.cmaes.generations),
+                        ("cmaes.trajectories", self.cmaes.trajectories), ("cmaes.chunk", self.cmaes.chunk),
+                        ("mpc.candidates", self.mpc.candidates), ("mpc.horizon", self.mpc.horizon),
+                        ("hidden", self.hidden)):
+            if v < 1:
+                raise ValueError(f"{name} must be >= 1, got {v}")
+
+    @property
+    def updates(self) -> int:
+        return self.cmaes.generations if self.algo == "cmaes" else self.rl.iterations
+
+    @property
+    def chunk(self) -> int:
+        return self.cmaes.chunk if self.algo == "cmaes" else self.rl.chunk
+
+    @property
+    def batch(self) -> int:
+        return self.cmaes.trajectories if self.algo == "cmaes" else self.rl.batch
+
+
+class Learner(NamedTuple):
+    init: Callable  # key -> state
+    update: Callable  # (key, state, s0 (B, *state)) -> (state, metrics)
+    policy: Callable  # state -> actor params
+
+
+def dream_metrics(d: R.Dream) -> dict:
+    """Mean return, goal rate (fraction of trajectories that reach H > 0.5) and length."""
+    hit = (d.goal[:, 1:] > R.GOAL_THRESHOLD) & (d.mask > 0)
+    return {"return": d.returns.mean(), "goal_rate": hit.any(axis=1).mean(), "length": d.mask.sum(axis=1).mean()}
+
+
+def returns_to_go(rewards, gamma: float):
+    """G_t = sum_k>=t gamma^(k-t) r_k for rewards (B, T) -> (B, T)."""
+    t = jnp.arange(rewards.shape[1])
+    disc = jnp.where(t[:, None] >= t[None, :], gamma ** (t[:, None] - t[None, :]).astype(jnp.float32), 0.0)
+    return rewards @ disc
+
+
+def gradient_learner(model, mparams, cfg: LearnConfig, loss_fn, critic: bool) -> Learner:
+    """A learner that dreams ``rl.batch`` trajectories with the sampling policy, then
+    takes one Adam step on ``loss_fn(params, dream, gamma) -> (loss, metrics)``;
+    ``params`` is ``{"actor"[, "critic"]}``. The dream is data: no gradient flows
+    through the model."""
+    rl, shape = cfg.rl, model.cfg.state_shape()
+    opt = optax.adam(rl.lr)
+
+    def init(key):
+        ka, kc = jax.random.split(key)
+        params = {"actor": P.init_actor(ka, shape, cfg.hidden)}
+        if critic:
+            params["critic"] = P.init_critic(kc, shape, cfg.hidden)
+        return {"params": params, "opt_state": opt.init(params)}
+
+    def update(key, state, s0):
+        d = R.rollout(model, mparams, P.sample, state["params"]["actor"], key, s0, rl.horizon, cfg.task,
+                      keep_states=True)
+        (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"], d, rl.gamma)
+        updates, opt_state = opt.update(grads, state["opt_state"], state["params"])
+        params = optax.apply_updates(state["params"], updates)
+        metrics = {**metrics, **dream_metrics(d), "action_std": jnp.exp(params["actor"]["log_std"]).mean()}
+        return {"params": params, "opt_state": opt_state}, metrics
+
+    return Learner(init, update, lambda state: state["params"]["actor"])
+
+
+def flat_steps(d: R.Dream):
+    """s_t (B*T, *state) and u_t (B*T, 3) of a dream kept with its states."""
+    b, t = d.mask.shape
+    s = d.states[:, :-1].reshape(b * t, *d.states.shape[2:])
+    return s, d.u.reshape(b * t, 3)

@@ -1,0 +1,95 @@
+"""Actor and critic networks (paper Appendix A) and the squashed Gaussian policy.
+
+Actor: a conv whose kernel covers the whole state grid (the paper's 2x2 on its 2x2
+state), ReLU, then a 1x1 conv to 3 channels: the mean ``mu`` of a Gaussian over
+pre-squash actions u. The critic is the same with 1 output channel. Vector states
+(``linear``, ``e2c``) use dense layers of the same widths.
+
+Actions: u ~ N(mu, sigma^2) with a learned state-independent ``log_std`` (3,); the
+physical action is ``from_unit(tanh(u))``, so every sample lies inside the action
+bounds; the deterministic action is ``from_unit(tanh(mu))``. The log-density of the
+squashed action is log N(u; mu, sigma) - sum log(1 - tanh(u)^2) (Haarnoja et al.
+2018, Eq. 21).
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dreamjax import actions as A
+from dreamjax.model.layers import Conv
+
+INIT_LOG_STD = float(np.log(0.5))
+LOG_2PI = float(np.log(2 * np.pi))
+
+
+class Net(nn.Module):
+    """state (B, G, G, C) or (B, Z) -> (B, out)."""
+
+    out: int
+    hidden: int = 32
+
+    @nn.compact
+    def __call__(self, s):
+        if s.ndim == 2:
+            h = nn.relu(nn.Dense(self.hidden, name="fc_0")(s))
+            return nn.Dense(self.out, name="fc_1")(h)
+        h = nn.relu(Conv(self.hidden, s.shape[1], name="conv_0")(s))
+        return Conv(self.out, 1, name="conv_1")(h).reshape(s.shape[0], self.out)
+
+
+def init_actor(key, state_shape, hidden: int = 32) -> dict:
+    """``{"net": ..., "log_std": (3,)}`` for states of ``state_shape``."""
+    net = Net(3, hidden).init(key, jnp.zeros((1, *state_shape), jnp.float32))["params"]
+    return {"net": net, "log_std": jnp.full((3,), INIT_LOG_STD, jnp.float32)}
+
+
+def init_critic(key, state_shape, hidden: int = 32) -> dict:
+    return Net(1, hidden).init(key, jnp.zeros((1, *state_shape), jnp.float32))["params"]
+
+
+def hidden_width(params) -> int:
+    """The hidden width of actor or critic params (read from their shapes)."""
+    net = params.get("net", params)
+    first = net["conv_0"]["kernel"] if "conv_0" in net else net["fc_0"]["kernel"]
+    return int(first.shape[-1])
+
+
+def mean(params, s):
+    """Pre-squash mean mu (B, 3)."""
+    return Net(3, hidden_width(params)).apply({"params": params["net"]}, s)
+
+
+def value(params, s):
+    """Critic V(s) (B,)."""
+    return Net(1, hidden_width(params)).apply({"params": params}, s)[:, 0]
+
+
+def squash(u):
+    """Pre-squash u (..., 3) -> physical actions inside the bounds."""
+    return A.from_unit(jnp.tanh(u))
+
+
+def deterministic(params, key, s):
+    """The mean action: (physical (B, 3), u = mu (B, 3)); ``key`` unused."""
+    mu = mean(params, s)
+    return squash(mu), mu
+
+
+def sample(params, key, s):
+    """A sampled action: (physical (B, 3), pre-squash u (B, 3))."""
+    mu = mean(params, s)
+    u = mu + jnp.exp(params["log_std"]) * jax.random.normal(key, mu.shape)
+    return squash(u), u
+
+
+def log_prob(params, s, u):
+    """log pi(a | s) of the squashed action a = tanh(u) (B,)."""
+    mu, log_std = mean(params, s), params["log_std"]
+    z = (u - mu) * jnp.exp(-log_std)
+    gauss = -0.5 * jnp.sum(z**2 + LOG_2PI, axis=-1) - jnp.sum(log_std)
+    log_jac = 2.0 * (np.log(2.0) - u - jax.nn.softplus(-2.0 * u))  # log(1 - tanh(u)^2), stable
+    return gauss - jnp.sum(log_jac, axis=-1)

@@ -1,0 +1,108 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dreamjax.dream import rollout as R
+from dreamjax.dream import train
+from dreamjax.learn import policy as P
+from dreamjax.rng import make_key
+
+
+class CountingModel:
+    """A stand-in model: state (B, 2) = (steps taken, goal step); f adds one step; the
+    goal detector fires once the count reaches the goal step."""
+
+    def step(self, params, s, a):
+        return s + jnp.array([1.0, 0.0])
+
+    def goal_prob(self, params, s):
+        return (s[:, 0] >= s[:, 1]).astype(jnp.float32)
+
+
+def forward(_, key, s):
+    a = jnp.broadcast_to(jnp.array([0.0, 10.0, 0.0]), (s.shape[0], 3))
+    return a, jnp.zeros_like(a)
+
+
+def test_steps_after_the_end_are_masked_and_the_state_held():
+    s0 = jnp.array([[0.0, 3.0], [0.0, 0.0], [0.0, 9.0]])  # ends after step 3; at the start; never (T=5)
+    d = R.rollout(CountingModel(), None, forward, None, make_key(0), s0, horizon=5, keep_states=True)
+    np.testing.assert_array_equal(d.mask, [[1, 1, 1, 0, 0], [0, 0, 0, 0, 0], [1, 1, 1, 1, 1]])
+    np.testing.assert_array_equal(d.rewards, [[-1, -1, 100, 0, 0], [0, 0, 0, 0, 0], [-1, -1, -1, -1, -1]])
+    np.testing.assert_array_equal(d.returns, [98, 0, -5])
+    np.testing.assert_array_equal(d.states[0, :, 0], [0, 1, 2, 3, 3, 3])  # held after the goal
+    np.testing.assert_array_equal(d.states[1, :, 0], [0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(d.goal[0], [0, 0, 0, 1, 1, 1])
+
+
+def test_avoid_reward_is_speed_in_metres_and_minus_100_at_the_goal():
+    s0 = jnp.array([[0.0, 2.0]])
+    d = R.rollout(CountingModel(), None, forward, None, make_key(0), s0, horizon=4, task="avoid")
+    np.testing.assert_allclose(d.rewards[0], [0.1, 0.1 - 100.0, 0.0, 0.0], atol=1e-6)
+
+
+def test_without_termination_every_step_runs():
+    s0 = jnp.array([[0.0, 1.0]])
+    d = R.rollout(CountingModel(), None, forward, None, make_key(0), s0, horizon=4, terminate=False)
+    np.testing.assert_array_equal(d.mask, [[1, 1, 1, 1]])
+
+
+def test_bad_task_and_starts_are_errors():
+    with pytest.raises(ValueError, match="task must be one of"):
+        R.rollout(CountingModel(), None, forward, None, make_key(0), jnp.zeros((1, 2)), task="fetch")
+    with pytest.raises(ValueError, match="starts must be one of"):
+        R.start_states(make_key(0), 4, "dreamt", jnp.zeros((3, 2)))
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_run):
+    model, params, _ = train.load_run(tiny_run)
+    return model, params
+
+
+def test_same_key_same_dream_other_key_other_dream(tiny):
+    model, params = tiny
+    actor = P.init_actor(make_key(1), model.cfg.state_shape())
+    s0 = R.prior_states(model, make_key(2), 6)
+    run = jax.jit(lambda k: R.rollout(model, params, P.sample, actor, k, s0, 7, terminate=False))
+    a, b, c = run(make_key(5)), run(make_key(5)), run(make_key(6))
+    np.testing.assert_array_equal(a.actions, b.actions)
+    np.testing.assert_array_equal(a.rewards, b.rewards)
+    assert not np.allclose(a.actions, c.actions)
+    assert np.all(a.actions >= np.array([-30, 0, -30]) - 1e-4) and np.all(a.actions <= np.array([30, 20, 30]) + 1e-4)
+
+
+def test_vmap_over_a_population_equals_a_loop(tiny):
+    model, params = tiny
+    pop = [P.init_actor(make_key(10 + i), model.cfg.state_shape()) for i in range(3)]
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *pop)
+    s0 = R.prior_states(model, make_key(3), 5)
+    one = lambda p: R.rollout(model, params, P.deterministic, p, make_key(4), s0, 6)
+    batched = jax.jit(jax.vmap(one))(stacked)
+    for i, p in enumerate(pop):
+        d = one(p)
+        np.testing.assert_allclose(batched.actions[i], d.actions, rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(batched.returns[i], d.returns, rtol=1e-5, atol=1e-4)
+
+
+def test_open_loop_replays_the_given_actions(tiny):
+    model, params = tiny
+    s0 = R.prior_states(model, make_key(3), 2)
+    acts = jnp.array([[[10.0, 5.0, 0.0], [-20.0, 15.0, 5.0]]] * 2)
+    states = R.open_loop(model, params, s0, acts)
+    s1 = model.step(params, s0, acts[:, 0])
+    s2 = model.step(params, s1, acts[:, 1])
+    np.testing.assert_allclose(states[:, 1], s1, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(states[:, 2], s2, rtol=1e-5, atol=1e-5)
+
+
+def test_start_states_mix_prior_and_real():
+    bank = jnp.full((4, 2, 2, 3), 7.0)
+    real = R.start_states(make_key(0), 6, "real", bank)
+    np.testing.assert_array_equal(real, 7.0)
+    mixed = R.start_states(make_key(0), 6, "combined", bank, mix=0.5)
+    assert mixed.shape == (6, 2, 2, 3)
+    assert not np.any(np.asarray(mixed[:3]) == 7.0) and np.all(np.asarray(mixed[3:]) == 7.0)
+    prior = R.start_states(make_key(0), 500, "random", bank)
+    assert abs(float(prior.std()) - 1.0) < 0.05

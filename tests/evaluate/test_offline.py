@@ -1,0 +1,74 @@
+import math
+
+import numpy as np
+import pytest
+
+from dreamjax import data
+from dreamjax.dream import train
+from dreamjax.errors import StageError
+from dreamjax.evaluate import common, offline
+from dreamjax.learn import run
+from dreamjax.world import office
+
+R_ROBOT = office.ROBOT_RADIUS
+
+
+def test_dead_reckoning_matches_hand_computed_poses():
+    # turn left 90 deg and move 10 cm, then move 20 cm and turn right 90 deg
+    acts = np.array([[90.0, 10.0, 0.0], [0.0, 20.0, -90.0], [0.0, 5.0, 0.0]])
+    rec = offline.dead_reckon("approach", (0.0, 0.0, 0.0), acts, np.array([1, 1, 0]), (2.0, 2.0), 0.1)
+    np.testing.assert_allclose(rec["poses"], [[0, 0, 0], [0, 0.1, math.pi / 2], [0, 0.3, 0]], atol=1e-4)
+    assert rec["steps"] == 2  # the masked third action is not taken
+    assert rec["final_gap_m"] == pytest.approx(math.hypot(2.0, 1.7) - R_ROBOT - 0.1)
+    assert not rec["success"]
+
+
+def test_the_robot_stops_at_the_target_and_succeeds():
+    rec = offline.dead_reckon("approach", (0.0, 0.0, 0.0), np.tile([0.0, 20.0, 0.0], (3, 1)), np.ones(3),
+                              (0.6, 0.0), 0.1)
+    assert rec["poses"][-1][0] == pytest.approx(0.6 - 0.1 - R_ROBOT, abs=0.011)  # 1 cm sub-steps
+    assert 0.0 <= rec["final_gap_m"] < 0.011 and rec["success"]
+
+
+def test_avoid_forces_20cm_and_fails_when_passing_near_the_target():
+    # the policy asks for 0 cm; avoid moves 20 cm a step and passes 15 cm beside the target's edge
+    side = (0.5, R_ROBOT + 0.1 + 0.15)
+    rec = offline.dead_reckon("avoid", (0.0, 0.0, 0.0), np.zeros((4, 3)), np.ones(4), side, 0.1)
+    np.testing.assert_allclose(rec["poses"][-1], [0.8, 0.0, 0.0], atol=1e-6)
+    assert rec["min_gap_m"] == pytest.approx(0.15, abs=1e-6) and not rec["success"]
+    far = offline.dead_reckon("avoid", (0.0, 0.0, 0.0), np.zeros((4, 3)), np.ones(4), (0.5, 2.0), 0.1)
+    assert far["success"] and far["final_gap_m"] > 0.2
+
+
+def test_segment_gap_is_the_closest_approach():
+    assert common.segment_gap((0, 0), (2, 0), (1, 1), 0.1) == pytest.approx(1 - R_ROBOT - 0.1)
+    assert common.segment_gap((0, 0), (0.5, 0), (1, 0), 0.1) == pytest.approx(0.5 - R_ROBOT - 0.1)
+
+
+@pytest.fixture(scope="module")
+def constant(tiny_run, tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("pol") / "constant")
+    run.learn(out, run.LearnConfig(model=tiny_run, algo="constant"), progress=False)
+    return run.load_policy(out)
+
+
+def test_offline_evaluation_is_deterministic_and_judged_by_the_rules(constant, eval_recording):
+    _, model, mparams, policy, pparams = constant
+    rec = data.load(eval_recording)
+    a = offline.evaluate(model, mparams, policy, pparams, rec, "approach", trials=8, seed=3, chunk=4)
+    b = offline.evaluate(model, mparams, policy, pparams, rec, "approach", trials=8, seed=3, chunk=4)
+    assert a == b
+    assert a["trials"] == 8 and set(a) >= {"success_rate", "mean_distance_m", "per_trial"}
+    for r in a["per_trial"]:
+        assert r["success"] == (r["final_gap_m"] < 0.2)
+        assert all(x == [0.0, 20.0, 0.0] for x in r["actions"])
+        assert common.good_start(r["start_pose"], r["target_xy"], r["target_radius_m"])
+    assert a["success_rate"] == np.mean([r["success"] for r in a["per_trial"]])
+
+
+def test_offline_needs_poses(constant, eval_recording):
+    _, model, mparams, policy, pparams = constant
+    rec = data.load(eval_recording)
+    rec.poses = None
+    with pytest.raises(StageError, match="needs poses"):
+        offline.evaluate(model, mparams, policy, pparams, rec, "approach", trials=2)

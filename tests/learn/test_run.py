@@ -1,0 +1,102 @@
+import dataclasses
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from dreamjax import config as C
+from dreamjax.__main__ import main
+from dreamjax.dream import train
+from dreamjax.learn import run
+from dreamjax.learn.common import LearnConfig
+
+SMALL = ["rl.iterations=4", "rl.chunk=2", "rl.batch=8", "rl.horizon=5", "hidden=4",
+         "cmaes.population=4", "cmaes.generations=2", "cmaes.trajectories=4", "cmaes.horizon=4"]
+
+
+def cfg(model, algo, *extra):
+    return C.apply_overrides(LearnConfig(model=model, algo=algo), SMALL + list(extra))
+
+
+def actor(path):
+    return run.load_policy(path)[4]
+
+
+@pytest.mark.parametrize("algo", ["reinforce", "actor-critic", "cmaes"])
+def test_each_learner_writes_a_policy_run(tiny_run, tmp_path, algo):
+    out = str(tmp_path / algo)
+    last = run.learn(out, cfg(tiny_run, algo), progress=False)
+    updates = json.load(open(os.path.join(out, "metrics.json")))["updates"]
+    assert [u["update"] for u in updates] == ([1, 2] if algo == "cmaes" else [1, 2, 3, 4])
+    assert np.isfinite(last["return"])
+    assert os.path.isfile(os.path.join(out, "learning_curve.png"))
+    p = actor(out)
+    assert p["net"]["conv_1"]["kernel"].shape == (1, 1, 4, 3)
+
+
+def test_resume_equals_an_uninterrupted_run(tiny_run, tmp_path, monkeypatch):
+    whole, parts = str(tmp_path / "whole"), str(tmp_path / "parts")
+    run.learn(whole, cfg(tiny_run, "actor-critic"), progress=False)
+    real_prune = train.prune_checkpoints
+
+    def interrupt(*args, **kw):
+        real_prune(*args, **kw)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train, "prune_checkpoints", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        run.learn(parts, cfg(tiny_run, "actor-critic"), progress=False)
+    assert json.load(open(os.path.join(parts, "state.json")))["updates"] == 2
+    monkeypatch.setattr(train, "prune_checkpoints", real_prune)
+    with pytest.raises(run.LearnError, match="pass --resume"):
+        run.learn(parts, cfg(tiny_run, "actor-critic"), progress=False)
+    with pytest.raises(run.LearnError, match="different config"):
+        run.learn(parts, cfg(tiny_run, "actor-critic", "rl.lr=0.5"), resume=True, progress=False)
+    run.learn(parts, cfg(tiny_run, "actor-critic"), resume=True, progress=False)
+    for a, b in zip(jax.tree_util.tree_leaves(actor(whole)), jax.tree_util.tree_leaves(actor(parts))):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_same_seed_same_policy_other_seed_other_policy(tiny_run, tmp_path):
+    outs = [str(tmp_path / n) for n in ("a", "b", "c")]
+    for out, seed in zip(outs, (0, 0, 1)):
+        run.learn(out, cfg(tiny_run, "reinforce", f"seed={seed}", "rl.iterations=2"), progress=False)
+    a, b, c = (jax.tree_util.tree_leaves(actor(o)) for o in outs)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tiny_run, tmp_path):
+    out = str(tmp_path / "nan")
+    with pytest.raises(run.LearnError, match="non-finite"):
+        c = cfg(tiny_run, "reinforce")
+        run.learn(out, dataclasses.replace(c, rl=dataclasses.replace(c.rl, lr=float("nan"))), progress=False)
+    assert not os.path.exists(os.path.join(out, "checkpoints"))
+
+
+def test_cli_learn_then_evaluate_constant_and_mpc(tiny_run, eval_recording, tmp_path, capsys):
+    for algo in ("constant", "mpc"):
+        out = str(tmp_path / algo)
+        assert main(["learn", "--model", tiny_run, "--algo", algo, "--out", out, "--set", "mpc.candidates=4",
+                     "mpc.horizon=3"]) == 0
+        js = str(tmp_path / f"{algo}.json")
+        assert main(["evaluate", "--policy", out, "--mode", "offline", "--trials", "6", "--data", eval_recording,
+                     "--json", js]) == 0
+        result = json.load(open(js))
+        assert result["trials"] == 6 and len(result["per_trial"]) == 6
+        assert 0.0 <= result["success_rate"] <= 1.0 and np.isfinite(result["mean_distance_m"])
+        assert os.path.isfile(js[:-5] + ".png")
+    assert "success" in capsys.readouterr().out
+
+
+def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
+    with pytest.raises(ValueError, match="algo must be one of"):
+        LearnConfig(algo="dqn")
+    with pytest.raises(ValueError, match="rl.batch must be >= 1"):
+        cfg(tiny_run, "reinforce", "rl.batch=0")
+    assert main(["learn", "--model", str(tmp_path / "nope"), "--algo", "reinforce", "--out", str(tmp_path / "x")]) == 2
+    assert "config.json not found" in capsys.readouterr().err
+    assert main(["evaluate", "--policy", str(tmp_path / "nothing")]) == 2
+    assert "a `learn` output folder" in capsys.readouterr().err

@@ -1,0 +1,206 @@
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dreamjax import data
+from dreamjax.__main__ import main as dreamjax_main
+from dreamjax.errors import StageError
+from dreamjax.evaluate import online
+from dreamjax.learn import policy as P
+from dreamjax.learn import run
+from dreamjax.robot import FrameError, Policy, PolicyFileError
+from dreamjax.robot.__main__ import main as robot_main
+
+from tests.conftest import REPO, SAMPLE
+
+SMALL = ["rl.iterations=2", "rl.chunk=2", "rl.batch=8", "rl.horizon=4"]
+
+
+def learn(tiny_run, out, *extra):
+    cfg = run.C.apply_overrides(run.LearnConfig(model=tiny_run, algo="reinforce"), SMALL + list(extra))
+    run.learn(out, cfg, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def exported(tiny_run, tmp_path_factory):
+    root = tmp_path_factory.mktemp("export")
+    pol = learn(tiny_run, str(root / "pol"), "hidden=8")
+    npz = str(root / "policy.npz")
+    assert dreamjax_main(["export", "--policy", pol, "--model", tiny_run, "--out", npz]) == 0
+    return pol, npz
+
+
+def copy_export(npz, folder):
+    os.makedirs(folder, exist_ok=True)
+    out = os.path.join(folder, "policy.npz")
+    shutil.copy(npz, out)
+    shutil.copy(npz[:-4] + ".json", out[:-4] + ".json")
+    return out
+
+
+def test_json_describes_the_export(exported):
+    _, npz = exported
+    meta = json.load(open(npz[:-4] + ".json"))
+    assert meta["schema_version"] == 1 and meta["input"]["size"] == 32
+    assert meta["actions"]["names"] == ["d_alpha_deg", "d_v_cm", "d_omega_deg"]
+    assert meta["arrays"]["policy/conv_0/kernel"] == [2, 2, 8, 8]
+    assert "encoder/log_var/kernel" not in meta["arrays"] and meta["goal_threshold"] == 0.5
+    assert meta["source"]["policy_checkpoint"] == "checkpoints/update_0002"
+
+
+def test_parity_with_flax_on_random_and_recorded_frames(exported, tiny_recording):
+    pol, npz = exported
+    _, model, mparams, _, actor = run.load_policy(pol)
+    robot = Policy.load(npz)
+    rec = data.load(tiny_recording)
+    images = np.concatenate([rec.images[:10], np.random.default_rng(0).integers(0, 256, (10, 32, 32, 3), np.uint8)])
+    s = np.asarray(model.state(mparams, images))
+    x = images.astype(np.float32) / 255.0
+    np.testing.assert_allclose(robot.state(x), s, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.tanh(robot.mean(robot.state(x))), np.tanh(P.mean(actor, s)), atol=1e-5)
+    a, g = robot.forward(x)
+    np.testing.assert_allclose(a, P.squash(P.mean(actor, s)), rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(g, model.goal_prob(mparams, s), atol=1e-5)
+    # act() on a BGR camera frame equals forward() on the RGB image
+    a0, g0 = robot.act(images[0][..., ::-1].copy())
+    np.testing.assert_allclose(a0, a[0], atol=1e-5)
+    assert robot.act(images[0], rgb=True)[1] == pytest.approx(g0)
+
+
+def test_frames_of_any_size_and_sampling(exported):
+    robot = Policy.load(exported[1])
+    frame = np.random.default_rng(1).integers(0, 256, (75, 100, 3), np.uint8)
+    a, g = robot.act(frame)
+    assert a.shape == (3,) and 0.0 <= g <= 1.0
+    assert np.all(a >= [-30, 0, -30]) and np.all(a <= [30, 20, 30])
+    s1 = robot.act(frame, sample=True, rng=np.random.default_rng(5))[0]
+    s2 = robot.act(frame, sample=True, rng=np.random.default_rng(5))[0]
+    np.testing.assert_array_equal(s1, s2)
+    assert not np.allclose(s1, a)
+
+
+def test_bad_frames_are_clear_errors(exported):
+    robot = Policy.load(exported[1])
+    with pytest.raises(FrameError, match="dtype is float32"):
+        robot.act(np.zeros((32, 32, 3), np.float32))
+    with pytest.raises(FrameError, match=r"shape is \(32, 32, 4\)"):
+        robot.act(np.zeros((32, 32, 4), np.uint8))
+    with pytest.raises(FrameError, match=r"shape is \(32, 32\)"):
+        robot.act(np.zeros((32, 32), np.uint8))
+    with pytest.raises(FrameError, match="empty frame"):
+        robot.act(np.zeros((0, 32, 3), np.uint8))
+
+
+def test_bad_weights_files_are_clear_errors(exported, tiny_run, tmp_path):
+    pol, npz = exported
+    # wrong schema version
+    p = copy_export(npz, tmp_path / "version")
+    meta = json.load(open(p[:-4] + ".json"))
+    meta["schema_version"] = 99
+    json.dump(meta, open(p[:-4] + ".json", "w"))
+    with pytest.raises(PolicyFileError, match="schema version 99"):
+        Policy.load(p)
+    # missing array / wrong shape (the npz rewritten, its fingerprint kept)
+    arrays = dict(np.load(npz))
+    for name, change, message in (("missing", lambda a: a.pop("reward/conv_1/bias"), r"missing array\(s\) \['reward/conv_1/bias'\]"),
+                                  ("shape", lambda a: a.update({"policy/conv_1/kernel": np.zeros((1, 1, 8, 2), np.float32)}),
+                                   r"policy/conv_1/kernel has shape \(1, 1, 8, 2\), expected \(1, 1, 8, 3\)"),
+                                  ("dtype", lambda a: a.update({"policy/log_std": np.zeros(3, np.float64)}),
+                                   "dtype float64, expected float32")):
+        p = copy_export(npz, tmp_path / name)
+        bad = dict(arrays)
+        change(bad)
+        np.savez(p, **bad)
+        with pytest.raises(PolicyFileError, match=message):
+            Policy.load(p)
+    # foreign architecture: weights of another export (hidden width 4) beside this json
+    other = learn(tiny_run, str(tmp_path / "other_pol"), "hidden=4")
+    q = str(tmp_path / "other" / "policy.npz")
+    dreamjax_main(["export", "--policy", other, "--out", q])
+    p = copy_export(npz, tmp_path / "foreign")
+    shutil.copy(q, p)
+    with pytest.raises(PolicyFileError, match="different exports"):
+        Policy.load(p)
+    # truncated weights; missing json; json edited by hand
+    p = copy_export(npz, tmp_path / "truncated")
+    with open(p, "r+b") as f:
+        f.truncate(os.path.getsize(p) // 2)
+    with pytest.raises(PolicyFileError, match="corrupt or truncated"):
+        Policy.load(p)
+    p = copy_export(npz, tmp_path / "nojson")
+    os.remove(p[:-4] + ".json")
+    with pytest.raises(PolicyFileError, match="policy.json not found"):
+        Policy.load(p)
+    p = copy_export(npz, tmp_path / "edited")
+    meta = json.load(open(p[:-4] + ".json"))
+    meta["arrays"]["policy/conv_1/kernel"] = [1, 1, 8, 4]
+    json.dump(meta, open(p[:-4] + ".json", "w"))
+    with pytest.raises(PolicyFileError, match="fingerprint does not match"):
+        Policy.load(p)
+
+
+def test_export_errors(tiny_run, tmp_path, exported):
+    const = str(tmp_path / "const")
+    run.learn(const, run.LearnConfig(model=tiny_run, algo="constant"), progress=False)
+    with pytest.raises(StageError, match="no network to export"):
+        run_export(const, str(tmp_path / "c.npz"))
+    with pytest.raises(StageError, match="was learned in the dream of"):
+        run_export(exported[0], str(tmp_path / "m.npz"), model=str(tmp_path))
+
+
+def run_export(policy, out, model=None):
+    from dreamjax import export
+
+    return export.export(policy, out, model_run=model)
+
+
+def test_the_robot_module_imports_no_jax(exported):
+    code = ("import sys, numpy as np; from dreamjax.robot import Policy; p = Policy.load(sys.argv[1]); "
+            "p.act(np.zeros((48, 64, 3), np.uint8)); "
+            "print([m for m in ('jax', 'flax', 'optax', 'orbax', 'evosax', 'pybullet') "
+            "if any(k == m or k.startswith(m + '.') for k in sys.modules)])")
+    out = subprocess.run([sys.executable, "-c", code, exported[1]], capture_output=True, text=True, cwd=REPO)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+def test_csv_dry_run_on_the_sample_recording(exported, tmp_path, capsys):
+    out = str(tmp_path / "actions.csv")
+    assert robot_main(["--weights", exported[1], "--frames", os.path.join(SAMPLE, "frames"), "--out", out]) == 0
+    rows = list(csv.DictReader(open(out)))
+    assert len(rows) == len(os.listdir(os.path.join(SAMPLE, "frames")))
+    robot = Policy.load(exported[1])
+    import cv2
+
+    first = cv2.imread(os.path.join(SAMPLE, "frames", rows[0]["frame"]))
+    a, g = robot.act(first)
+    assert float(rows[0]["d_alpha_deg"]) == pytest.approx(a[0], abs=1e-4)
+    assert float(rows[0]["goal_prob"]) == pytest.approx(g, abs=1e-4)
+    assert robot_main(["--weights", str(tmp_path / "none.npz"), "--frames", SAMPLE]) == 2
+    assert "not found" in capsys.readouterr().err
+
+
+def test_bench_runs_single_threaded(exported):
+    out = subprocess.run([sys.executable, "-m", "dreamjax.robot", "--weights", exported[1], "--bench",
+                          "--bench-frames", "50"], capture_output=True, text=True, cwd=REPO)
+    assert out.returncode == 0, out.stderr
+    assert "frames/s single-threaded" in out.stdout
+
+
+def test_online_through_the_export_matches_the_jax_path(exported):
+    pol, npz = exported
+    _, model, mparams, policy, actor = run.load_policy(pol)
+    kw = dict(task="approach", trials=2, seed=4, targets=("duck", "mug"), image_size=32, horizon=5, progress=False)
+    via_jax = online.evaluate(online.jax_decider(model, mparams, policy, actor), **kw)
+    via_numpy = online.evaluate(online.export_decider(npz), **kw)
+    assert via_jax["success_rate"] == via_numpy["success_rate"]
+    for a, b in zip(via_jax["per_trial"], via_numpy["per_trial"]):
+        assert a["steps"] == b["steps"] and a["success"] == b["success"]
+        np.testing.assert_allclose(a["poses"], b["poses"], atol=2e-3)
