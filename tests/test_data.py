@@ -149,3 +149,19 @@ def test_grouped_batches_hold_every_target_equally(tiny_recording):
             for a in a_t[2 * k : 2 * k + 2]:
                 rows = np.flatnonzero((rec.actions == a).all(1))
                 assert (tid[rows] == t).any()
+
+
+def test_windows_stay_inside_one_episode(tiny_recording):
+    rec = data.load(tiny_recording)  # 3 episodes of 6 actions
+    starts = rec.window_pairs(4)
+    assert len(starts) == 3 * (6 - 4 + 1)
+    for p in starts:
+        assert rec.frame_episode[rec.pair_frame[p]] == rec.frame_episode[rec.pair_frame[p + 3] + 1]
+    i_t, a_t, i_t1, g_t1, a_more, i_more, g_more = rec.pairs(starts[:2], k=4)
+    assert a_more.shape == (2, 3, 3) and i_more.shape == (2, 3, 32, 32, 3) and g_more.shape == (2, 3)
+    f = rec.pair_frame[starts[1]]
+    np.testing.assert_array_equal(i_more[1, 2], rec.images[f + 4])
+    np.testing.assert_array_equal(a_more[1], rec.actions[starts[1] + 1 : starts[1] + 4])
+    assert sum(len(b[0]) for b in rec.batches(5, seed=0, k=4)) == len(starts)
+    with pytest.raises(ValueError, match="window length"):
+        rec.window_pairs(0)

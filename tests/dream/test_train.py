@@ -119,3 +119,28 @@ def test_bad_checkpoints_are_clear_errors(trained, tiny_recording, tmp_path):
     with pytest.raises(train.TrainingError, match=r"another architecture: shape of decoder/conv_0/kernel is "
                                                   r"\(3, 3, 4, 256\), expected \(3, 3, 8, 256\)"):
         train.load_run(run)
+
+
+def test_multi_step_terms_follow_the_open_loop_dream(trained, tiny_recording, tmp_path):
+    from dreamjax import data
+
+    model, params, _ = train.load_run(trained)
+    rec = data.load(tiny_recording)
+    batch = rec.pairs(rec.window_pairs(3)[:4], k=3)
+    i_t, a_t, _, _, a_more, i_more, g_more = batch
+    s = model.state(params, i_t)
+    f1 = model.step(params, s, a_t)
+    state, goal = train.rollout_terms(model, params, f1, batch, 2.0)
+    f2 = model.step(params, f1, a_more[:, 0])
+    f3 = model.step(params, f2, a_more[:, 1])
+    enc = lambda x: model.state(params, x)
+    sse = lambda x, y: jnp.sum((x - y) ** 2, axis=(1, 2, 3)).mean()
+    want = (sse(f2, enc(i_more[:, 0])) + sse(f3, enc(i_more[:, 1]))) / 2
+    np.testing.assert_allclose(state, want, rtol=1e-5)
+    assert np.isfinite(goal) and goal > 0
+    run = str(tmp_path / "k3")
+    train.train(run, tiny_cfg(tiny_recording, "train.epochs=1", "train.rollout_steps=3"), progress=False)
+    last = json.load(open(os.path.join(run, "metrics.json")))["epochs"][-1]["train"]
+    assert np.isfinite(last["rollout_state"]) and np.isfinite(last["rollout_goal"])
+    with pytest.raises(train.TrainingError, match="rollout_steps must be >= 1"):
+        train.train(str(tmp_path / "k0"), tiny_cfg(tiny_recording, "train.rollout_steps=0"), progress=False)
