@@ -68,10 +68,10 @@ def summarize(task: str, mode: str, records: list) -> dict:
             "per_trial": records}
 
 
-def trajectory_picture(result: dict, layout: dict, title: str, max_trials: int = 40) -> np.ndarray:
-    """Top-down map of up to ``max_trials`` trials (paper Fig. 6): each path green when
-    the trial succeeded, red when it failed; start rings with a heading tick; targets
-    as black-edged dots."""
+def trajectory_picture(result: dict, layout: dict, title: str, max_trials: int = 24) -> np.ndarray:
+    """Top-down map of up to ``max_trials`` trials (paper Fig. 6): each path, and the
+    circle of its target, green when the trial succeeded and red when it failed; the
+    start is a ring with a heading tick."""
     recs = result["per_trial"][:max_trials]
     room = np.asarray(layout.get("room_m", (6.0, 5.0)), np.float64)
     pts = np.concatenate([np.asarray(r["poses"])[:, :2] for r in recs] + [np.zeros((1, 2)), room[None]])
@@ -80,8 +80,8 @@ def trajectory_picture(result: dict, layout: dict, title: str, max_trials: int =
     cv2.rectangle(canvas.img, canvas.px(0.0, 0.0), canvas.px(*room), (60, 60, 60), 2)
     canvas.furniture(layout.get("furniture", []))
     for r in recs:
-        canvas.target(r["target_xy"], (40, 40, 40), radius_m=r["target_radius_m"])
-    for r in recs:
-        canvas.trajectory(np.asarray(r["poses"]), (60, 170, 60) if r["success"] else (60, 60, 220))
+        color = (60, 170, 60) if r["success"] else (60, 60, 220)
+        cv2.circle(canvas.img, canvas.px(*r["target_xy"]), max(2, int(r["target_radius_m"] * canvas.ppm)), color, 2)
+        canvas.trajectory(np.asarray(r["poses"]), color)
     text = f"{title}: success {100 * result['success_rate']:.1f}% of {result['trials']}"
     return draw.title(canvas.img, text + f", mean final gap {result['mean_distance_m']:.2f} m")
