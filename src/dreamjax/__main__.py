@@ -141,7 +141,7 @@ def cmd_evaluate(args):
         root = args.data or model_cfg.data
         rec = train.model_inputs(data.load(root), mcfg)
         rec, which = metrics.held_out(rec, model_cfg, train.read_json(os.path.join(mrun, "config.json")))
-        result = offline.evaluate(model, mparams, policy, pparams, rec, cfg.task, args.trials, args.seed)
+        result, kept = offline.evaluate(model, mparams, policy, pparams, rec, cfg.task, args.trials, args.seed)
         result.update({"data": root, "evaluated_on": which})
         tag, layout = os.path.basename(os.path.normpath(root)), rec.manifest.get("world", {})
     else:
@@ -164,10 +164,14 @@ def cmd_evaluate(args):
     out_png = args.plot or os.path.splitext(out_json)[0] + ".png"
     data.write_json(out_json, result)
     draw.save(out_png, common.trajectory_picture(result, layout, f"{cfg.algo} {cfg.task} {args.mode} ({tag})"))
+    written = [out_json, out_png]
+    if args.mode == "offline":
+        written.append(os.path.splitext(out_png)[0] + "_dreams.png")
+        draw.save(written[-1], offline.dream_vs_real(model, mparams, rec, result, kept))
     extra = f", mean final gap {result['mean_distance_m']:.2f} m"
     print(f"{args.policy}: {args.mode} {cfg.task}: success {100 * result['success_rate']:.1f}% of "
           f"{result['trials']} trials{extra}, {result['mean_steps']:.1f} steps on average")
-    print(f"wrote {out_json} and {out_png}")
+    print("wrote " + ", ".join(written))
 
 
 def cmd_export(args):

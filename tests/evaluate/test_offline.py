@@ -55,9 +55,13 @@ def constant(tiny_run, tmp_path_factory):
 def test_offline_evaluation_is_deterministic_and_judged_by_the_rules(constant, eval_recording):
     _, model, mparams, policy, pparams = constant
     rec = data.load(eval_recording)
-    a = offline.evaluate(model, mparams, policy, pparams, rec, "approach", trials=8, seed=3, chunk=4)
-    b = offline.evaluate(model, mparams, policy, pparams, rec, "approach", trials=8, seed=3, chunk=4)
+    a, kept = offline.evaluate(model, mparams, policy, pparams, rec, "approach", trials=8, seed=3, chunk=4, keep=3)
+    b, kept_b = offline.evaluate(model, mparams, policy, pparams, rec, "approach", trials=8, seed=3, chunk=4)
     assert a == b
+    np.testing.assert_array_equal(kept["states"], kept_b["states"][:3])
+    assert kept["states"].shape == (3, 31, *model.cfg.state_shape())
+    img = offline.dream_vs_real(model, mparams, rec, a, kept, steps=4)
+    assert img.ndim == 3 and img.shape[0] > 4 * 32  # three real rows and three dream rows
     assert a["trials"] == 8 and set(a) >= {"success_rate", "mean_distance_m", "per_trial"}
     for r in a["per_trial"]:
         assert r["success"] == (r["final_gap_m"] < 0.2)

@@ -63,8 +63,10 @@ def dead_reckon(task: str, pose0, actions, mask, target_xy, target_radius) -> di
 
 
 def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, trials: int = 500, seed: int = 0,
-             horizon: int = common.HORIZON, chunk: int = 100) -> dict:
-    """Run ``trials`` offline trials from frames of ``rec`` drawn with ``seed``."""
+             horizon: int = common.HORIZON, chunk: int = 100, keep: int = 6):
+    """Run ``trials`` offline trials from frames of ``rec`` drawn with ``seed``. Returns
+    (result, the dreamed states (keep, T+1, *state) and H (keep, T+1) of the first
+    ``keep`` trials, for :func:`dream_vs_real`)."""
     R.check_task(task)
     frames = start_frames(rec)
     rng = np.random.default_rng(seed)
@@ -78,17 +80,55 @@ def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, tr
     @jax.jit
     def dream(pp, key, images):
         s0 = model.state(mparams, images)
-        d = R.rollout(model, mparams, act, pp, key, s0, horizon, task, terminate=task == "approach")
-        return d.actions, d.mask
+        d = R.rollout(model, mparams, act, pp, key, s0, horizon, task, terminate=task == "approach",
+                      keep_states=True)
+        return d.actions, d.mask, d.goal, d.states
 
-    records = []
+    records, kept = [], None
     for c in range(0, trials, chunk):
         part = idx[c : c + chunk]
         images = rec.images[np.pad(part, (0, chunk - len(part)), mode="edge")]  # one compiled shape
-        a, m = (np.asarray(x)[: len(part)] for x in dream(pparams, jax.random.fold_in(make_key(seed), c),
-                                                          jnp.asarray(images)))
+        a, m, g, states = dream(pparams, jax.random.fold_in(make_key(seed), c), jnp.asarray(images))
+        a, m = np.asarray(a)[: len(part)], np.asarray(m)[: len(part)]
+        if kept is None:
+            kept = {"states": np.asarray(states[:keep]), "goal": np.asarray(g[:keep])}
         for j, f in enumerate(part):
             r = dead_reckon(task, rec.poses[f], a[j], m[j], rec.target_xy[f], radii[rec.target_id[f]])
             records.append({"trial": c + j, "frame": int(f), "episode": int(rec.frame_episode[f]),
                             "target_id": int(rec.target_id[f]), **r})
-    return common.summarize(task, "offline", records)
+    return common.summarize(task, "offline", records), kept
+
+
+def dream_vs_real(model, mparams, rec: data.Recording, result: dict, kept: dict, steps: int = 10) -> np.ndarray:
+    """Pairs of rows for the first trials: what the robot would see at its dead-reckoned
+    poses (rendered in the office, for the office's own recordings without the pipe; the
+    recorded start frame otherwise) above the decoded dreamed states the policy acted
+    on, each labelled with H(s). Where the rows part, the dream has left reality."""
+    from dreamjax import draw
+
+    world = None
+    if rec.manifest.get("source") == "pybullet-office" and not rec.manifest.get("settings", {}).get("obstacle"):
+        world = office.OfficeWorld(image_size=rec.image_size[0], targets=rec.manifest["target_names"])
+    decode = jax.jit(lambda s: model.decode(mparams, s, 0 if model.cfg.variant == "tsd" else None))
+    rows = []
+    try:
+        for r, states, goal in zip(result["per_trial"], kept["states"], kept["goal"]):
+            n = min(r["steps"], steps - 1) + 1
+            labels = [f"H {x:.2f}" for x in goal[:n]]
+            if world is not None:
+                world._place_target(r["target_id"], r["target_xy"])
+                real = []
+                for pose in r["poses"][:n]:
+                    world.pose = np.asarray(pose, np.float64)
+                    real.append(world.render())
+                gaps = [office.goal_gap(p, r["target_xy"], r["target_radius_m"]) for p in r["poses"][:n]]
+                rows.append(draw.frame_strip(np.stack(real), labels=[f"gap {g:.2f}" for g in gaps]))
+            else:
+                rows.append(draw.frame_strip(rec.images[r["frame"]][None], labels=["start"]))
+            if model.decoder is not None:
+                dec = (np.clip(np.asarray(decode(states[:n])), 0, 1) * 255).round().astype(np.uint8)
+                rows.append(draw.frame_strip(dec, labels=labels))
+    finally:
+        if world is not None:
+            world.close()
+    return draw.title(draw.stack(rows), "real views at the dead-reckoned poses (gap m) above the dream (H)")
