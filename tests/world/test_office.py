@@ -152,3 +152,10 @@ def test_actuation_noise_is_off_by_default_and_seeded_when_on():
             poses.append(w.step((10.0, 10.0, 0.0)).pose)
         assert np.array_equal(poses[0], poses[1])
         assert not np.allclose(poses[0], exact, atol=1e-4)
+
+
+def test_the_unseen_targets_load_and_render():
+    with office.OfficeWorld(image_size=16, targets=office.UNSEEN_TARGETS) as w:
+        for t in range(len(office.UNSEEN_TARGETS)):
+            obs = w.reset(np.random.default_rng(t), target_id=t)
+            assert obs.image.shape == (16, 16, 3) and w.target_radius > 0.05

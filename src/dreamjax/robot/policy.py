@@ -147,7 +147,7 @@ class Policy:
             import cv2
 
             f = cv2.resize(np.ascontiguousarray(f), (self.size, self.size), interpolation=cv2.INTER_AREA)
-        return f.astype(np.float32) * np.float32(1.0 / 255.0)
+        return f.astype(np.float32) / np.float32(255.0)
 
     # -- the networks ----------------------------------------------------------------------
     def state(self, x) -> np.ndarray:
@@ -165,15 +165,18 @@ class Policy:
         return 1.0 / (1.0 + np.exp(-logit))
 
     def to_action(self, u) -> np.ndarray:
-        """Pre-squash u (..., 3) -> physical units: low + (tanh(u) + 1) / 2 (high - low)."""
-        return self.low + (np.tanh(u) + 1.0) * 0.5 * (self.high - self.low)
+        """Pre-squash u (..., 3) -> physical units: low + (tanh(u) + 1) / 2 (high - low),
+        in float32 as the JAX side computes it."""
+        low, high = self.low.astype(np.float32), self.high.astype(np.float32)
+        a = low + (np.tanh(u.astype(np.float32)) + np.float32(1.0)) * np.float32(0.5) * (high - low)
+        return a.astype(np.float64)
 
     def forward(self, x, sample: bool = False, rng: np.random.Generator | None = None):
         """Batched: x float32 (N, S, S, 3) -> (actions (N, 3), goal probabilities (N,))."""
         s = self.state(x)
-        u = self.mean(s).astype(np.float64)
+        u = self.mean(s)
         if sample:
-            std = np.exp(self.arrays["policy/log_std"].astype(np.float64))
+            std = np.exp(self.arrays["policy/log_std"])
             u = u + std * (rng if rng is not None else np.random.default_rng()).normal(size=u.shape)
         return self.to_action(u), self.goal_prob(s).astype(np.float64)
 

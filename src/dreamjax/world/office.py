@@ -56,7 +56,7 @@ TARGETS = {
     "lego": "lego/lego.urdf",
     # unseen by default
     "domino": "domino/domino.urdf",
-    "concave_box": "toys/concave_box.urdf",
+    "random_002": "random_urdfs/002/002.urdf",
     "r2d2": "r2d2.urdf",
     "random_000": "random_urdfs/000/000.urdf",
     "random_001": "random_urdfs/001/001.urdf",
@@ -64,7 +64,7 @@ TARGETS = {
 # Classes of the segmentation masks (``segmentation=True``), for the occupancy baseline.
 CLASSES = ("room", "furniture", "target", "obstacle")
 SEEN_TARGETS = ("duck", "teddy", "soccerball", "mug", "sphere", "cube", "lego")
-UNSEEN_TARGETS = ("domino", "concave_box", "r2d2", "random_000", "random_001")
+UNSEEN_TARGETS = ("domino", "r2d2", "random_000", "random_001", "random_002")
 
 # Furniture: solid boxes and cylinders along the walls; (kind, centre xy, size, rgba).
 # Box size is (sx, sy, sz); cylinder size is (radius, height).
