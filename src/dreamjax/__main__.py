@@ -71,8 +71,6 @@ def cmd_train_model(args):
 
 
 def cmd_evaluate_model(args):
-    import json
-
     from dreamjax import data
     from dreamjax.dream import metrics, train
 

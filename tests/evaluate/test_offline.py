@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from dreamjax import data
-from dreamjax.dream import train
 from dreamjax.errors import StageError
 from dreamjax.evaluate import common, offline
 from dreamjax.learn import run

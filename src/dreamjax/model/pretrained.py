@@ -17,7 +17,6 @@ import os
 import zipfile
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from dreamjax.errors import StageError
