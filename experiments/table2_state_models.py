@@ -14,17 +14,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
+
+from experiments.shell import run
 
 VARIANTS = ("standard_reward", "e2c", "linear", "conv", "tsd")
 PAPER = {"standard_reward": (0.97, 0.729), "e2c": (0.95, 0.82), "linear": (0.82, 0.558), "conv": (0.71, 0.448),
          "tsd": (0.68, 0.412), "imagenet": (0.98, 0.741)}
-
-
-def run(*args):
-    print("$ python -m dreamjax " + " ".join(args), flush=True)
-    subprocess.run([sys.executable, "-m", "dreamjax", *args], check=True)
 
 
 def main(argv=None):

@@ -15,19 +15,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
+
+from experiments.shell import run
 
 ALGOS = ("constant", "mpc", "reinforce", "actor-critic", "cmaes")
 PAPER_CONV = {"constant": {"combined": 0.22}, "mpc": {"real": 0.28},
               "reinforce": {"random": 0.54, "real": 0.50, "combined": 0.55},
               "actor-critic": {"random": 0.55, "real": 0.52, "combined": 0.61},
               "cmaes": {"random": 0.57, "real": 0.54, "combined": 0.62}}
-
-
-def run(*args):
-    print("$ python -m dreamjax " + " ".join(args), flush=True)
-    subprocess.run([sys.executable, "-m", "dreamjax", *args], check=True)
 
 
 def main(argv=None):

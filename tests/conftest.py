@@ -26,6 +26,25 @@ def tiny_recording(tmp_path_factory):
     return root
 
 
+@pytest.fixture()
+def interrupt_after_first_checkpoint(monkeypatch):
+    """``arm()`` makes runs stop (KeyboardInterrupt) right after their first checkpoint
+    and returns ``disarm()``, which lets runs go on normally again."""
+    from dreamjax.dream import train
+
+    real_prune = train.prune_checkpoints
+
+    def interrupt(*args, **kw):
+        real_prune(*args, **kw)
+        raise KeyboardInterrupt
+
+    def arm():
+        monkeypatch.setattr(train, "prune_checkpoints", interrupt)
+        return lambda: monkeypatch.setattr(train, "prune_checkpoints", real_prune)
+
+    return arm
+
+
 @pytest.fixture(scope="session")
 def eval_recording(tmp_path_factory):
     """Starts anywhere in the room (as in the offline evaluation recordings), 32x32."""

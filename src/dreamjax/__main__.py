@@ -155,8 +155,7 @@ def cmd_evaluate(args):
         result.update({"targets": list(targets), "obstacle": args.obstacle, "through_export": args.export})
         tag = {office.SEEN_TARGETS: "seen", office.UNSEEN_TARGETS: "unseen"}.get(tuple(targets), "custom")
         tag += "_obstacle" if args.obstacle else ""
-        with office.OfficeWorld(image_size=16, targets=targets, obstacle=args.obstacle) as w:
-            layout = w.layout()
+        layout = office.room_layout()
     result.update({"policy": args.policy, "algo": cfg.algo, "seed": args.seed})
     out_json = args.json or os.path.join(args.policy, f"eval_{args.mode}_{cfg.task}_{tag}.json")
     out_png = args.plot or os.path.splitext(out_json)[0] + ".png"
@@ -205,6 +204,14 @@ def cmd_bench(args):
             print(f"  one CMA-ES generation ({p} x {t} x {h}): {r['cmaes_generation_s']:.1f} s")
     if args.json:
         data.write_json(args.json, r)
+
+
+def _run_arguments(p: argparse.ArgumentParser, example: str) -> None:
+    """--set, --resume and --quiet, shared by the stages that write a run folder."""
+    p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="FIELD=VALUE",
+                   help=f"config overrides, e.g. {example}")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run from its last checkpoint")
+    p.add_argument("--quiet", action="store_true")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -257,10 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Train the dreaming model on a recording (paper Section 4, Appendix A).")
     p.add_argument("--data", help="recording folder")
     p.add_argument("--out", required=True, help="run folder, e.g. runs/conv")
-    p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="FIELD=VALUE",
-                   help="config overrides, e.g. model.variant=linear train.epochs=20 train.batch=64 seed=1")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run from its last checkpoint")
-    p.add_argument("--quiet", action="store_true")
+    _run_arguments(p, "model.variant=linear train.epochs=20 train.batch=64 seed=1")
     p.set_defaults(func=cmd_train_model)
 
     p = sub.add_parser("evaluate-model", help="D1, D2, reconstruction error, goal precision/recall",
@@ -288,10 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", choices=["approach", "avoid"])
     p.add_argument("--starts", choices=["random", "real", "combined"], help="dream start states (default combined)")
     p.add_argument("--out", required=True, help="policy run folder, e.g. runs/conv-ac")
-    p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="FIELD=VALUE",
-                   help="config overrides, e.g. rl.iterations=2000 rl.lr=0.01 cmaes.population=128 seed=1")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run from its last checkpoint")
-    p.add_argument("--quiet", action="store_true")
+    _run_arguments(p, "rl.iterations=2000 rl.lr=0.01 cmaes.population=128 seed=1")
     p.set_defaults(func=cmd_learn)
 
     p = sub.add_parser("evaluate", help="evaluate a policy offline (dead reckoning) or online (closed loop)",

@@ -44,19 +44,13 @@ def test_loss_falls_on_a_tiny_recording(tiny_recording, tmp_path):
     assert last["recon"] < first["recon"]
 
 
-def test_resume_equals_an_uninterrupted_run(trained, tiny_recording, tmp_path, monkeypatch):
+def test_resume_equals_an_uninterrupted_run(trained, tiny_recording, tmp_path, interrupt_after_first_checkpoint):
     run = str(tmp_path / "resumed")
-    real_prune = train.prune_checkpoints
-
-    def interrupt(*args, **kw):
-        real_prune(*args, **kw)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(train, "prune_checkpoints", interrupt)
+    disarm = interrupt_after_first_checkpoint()
     with pytest.raises(KeyboardInterrupt):
         train.train(run, tiny_cfg(tiny_recording, "train.epochs=2"), progress=False)
     assert json.load(open(os.path.join(run, "state.json")))["epoch"] == 1
-    monkeypatch.setattr(train, "prune_checkpoints", real_prune)
+    disarm()
     with pytest.raises(train.TrainingError, match="already holds a run; pass --resume"):
         train.train(run, tiny_cfg(tiny_recording, "train.epochs=2"), progress=False)
     train.train(run, tiny_cfg(tiny_recording, "train.epochs=2"), resume=True, progress=False)

@@ -8,7 +8,6 @@ import pytest
 
 from dreamjax import config as C
 from dreamjax.__main__ import main
-from dreamjax.dream import train
 from dreamjax.learn import run
 from dreamjax.learn.common import LearnConfig
 
@@ -36,20 +35,14 @@ def test_each_learner_writes_a_policy_run(tiny_run, tmp_path, algo):
     assert p["net"]["conv_1"]["kernel"].shape == (1, 1, 4, 3)
 
 
-def test_resume_equals_an_uninterrupted_run(tiny_run, tmp_path, monkeypatch):
+def test_resume_equals_an_uninterrupted_run(tiny_run, tmp_path, interrupt_after_first_checkpoint):
     whole, parts = str(tmp_path / "whole"), str(tmp_path / "parts")
     run.learn(whole, cfg(tiny_run, "actor-critic"), progress=False)
-    real_prune = train.prune_checkpoints
-
-    def interrupt(*args, **kw):
-        real_prune(*args, **kw)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(train, "prune_checkpoints", interrupt)
+    disarm = interrupt_after_first_checkpoint()
     with pytest.raises(KeyboardInterrupt):
         run.learn(parts, cfg(tiny_run, "actor-critic"), progress=False)
     assert json.load(open(os.path.join(parts, "state.json")))["updates"] == 2
-    monkeypatch.setattr(train, "prune_checkpoints", real_prune)
+    disarm()
     with pytest.raises(run.LearnError, match="pass --resume"):
         run.learn(parts, cfg(tiny_run, "actor-critic"), progress=False)
     with pytest.raises(run.LearnError, match="different config"):

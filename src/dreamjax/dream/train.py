@@ -101,12 +101,16 @@ def rollout_terms(model: DreamingModel, params, f, batch, pos_weight):
     b, k1 = a_more.shape[:2]
     x = i_more.reshape(b * k1, *i_more.shape[2:]).astype(jnp.float32) / 255.0
     targets = jax.lax.stop_gradient(model.state(params, x)).reshape(b, k1, *f.shape[1:])
-    state, goal = 0.0, 0.0
-    for j in range(k1):
-        f = model.step(params, f, a_more[:, j])
-        state = state + jnp.mean(_sse(f, targets[:, j])) / k1
-        goal = goal + _weighted_bce(model.goal_logit(params, jax.lax.stop_gradient(f)), g_more[:, j], pos_weight) / k1
-    return state, goal
+
+    def step(f, inp):
+        a, target, label = inp
+        f = model.step(params, f, a)
+        goal = _weighted_bce(model.goal_logit(params, jax.lax.stop_gradient(f)), label, pos_weight)
+        return f, (jnp.mean(_sse(f, target)), goal)
+
+    _, (state, goal) = jax.lax.scan(step, f, (jnp.swapaxes(a_more, 0, 1), jnp.swapaxes(targets, 0, 1),
+                                              jnp.swapaxes(g_more, 0, 1)))
+    return state.mean(), goal.mean()
 
 
 def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_weight, target=None):

@@ -56,15 +56,13 @@ def es_learner(score, template, c, init_mean) -> Learner:
 
 def make(model, mparams, cfg: LearnConfig) -> Learner:
     c, shape = cfg.cmaes, model.cfg.state_shape()
-    log_std = P.init_actor(make_key(0), shape, cfg.hidden)["log_std"]
-    actor = lambda net: {"net": net, "log_std": log_std}
+    first = P.init_actor(make_key(0), shape, cfg.hidden)  # the template's shapes and the fixed log_std
+    actor = lambda net: {"net": net, "log_std": first["log_std"]}
 
     def score(nets, key, s0):
         one = lambda net: R.rollout(model, mparams, P.deterministic, actor(net), key, s0, c.horizon,
                                     cfg.task).returns.mean()
         return jax.vmap(one)(nets)
 
-    template = jax.eval_shape(lambda k: P.init_actor(k, shape, cfg.hidden)["net"], make_key(0))
-    template = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), template)
-    base = es_learner(score, template, c, lambda k: P.init_actor(k, shape, cfg.hidden)["net"])
+    base = es_learner(score, first["net"], c, lambda k: P.init_actor(k, shape, cfg.hidden)["net"])
     return Learner(base.init, base.update, lambda state: actor(base.policy(state)))

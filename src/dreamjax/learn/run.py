@@ -107,12 +107,15 @@ def learn(out: str, cfg: LearnConfig, resume: bool = False, progress: bool = Tru
             state, done = restored["opt_state"], st["updates"]
             history = train.read_json(os.path.join(out, "metrics.json"))["updates"][:done]
 
-    def body(state, i):
-        k_start, k_update = jax.random.split(jax.random.fold_in(key, i))
-        s0 = R.start_states(k_start, cfg.batch, cfg.starts, bank, cfg.mix)
-        return learner.update(k_update, state, s0)
+    def chunk(state, idx, bank):
+        def body(state, i):
+            k_start, k_update = jax.random.split(jax.random.fold_in(key, i))
+            s0 = R.start_states(k_start, cfg.batch, cfg.starts, bank, cfg.mix)
+            return learner.update(k_update, state, s0)
 
-    run_chunk = jax.jit(lambda state, idx, bank_: jax.lax.scan(body, state, idx))
+        return jax.lax.scan(body, state, idx)
+
+    run_chunk = jax.jit(chunk)
     unit = "gen" if cfg.algo == "cmaes" else "it"
     bar = tqdm(total=cfg.updates, initial=done, disable=not progress, unit=unit, dynamic_ncols=True,
                desc=f"{cfg.algo} {cfg.task}")

@@ -93,8 +93,7 @@ class Policy:
         except (OSError, ValueError) as e:
             raise PolicyFileError(f"{jpath}: not readable as JSON ({e})") from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise PolicyFileError(f"{jpath}: not a dreamjax policy file (format {meta.get('format')!r})"
-                                  if isinstance(meta, dict) else f"{jpath}: not a dreamjax policy file")
+            raise PolicyFileError(f"{jpath}: not a dreamjax policy file (no \"format\": \"{FORMAT}\")")
         if meta.get("schema_version") != SCHEMA_VERSION:
             raise PolicyFileError(f"{jpath}: schema version {meta.get('schema_version')!r}; this module reads "
                                   f"version {SCHEMA_VERSION}; export the policy again")

@@ -142,6 +142,19 @@ def apply_action(pose, action, blocked=None, substep=SUBSTEP):
     return np.array([x, y, th], dtype=np.float64), moved
 
 
+def room_layout() -> dict:
+    """The room, furniture, robot, camera and goal rule as plain data (no world needed)."""
+    return {
+        "room_m": [ROOM_W, ROOM_D],
+        "furniture": [
+            {"kind": k, "xy": list(xy), "size": list(size), "rgba": list(rgba)} for k, xy, size, rgba in FURNITURE
+        ],
+        "robot_radius_m": ROBOT_RADIUS,
+        "camera": {"height_m": CAMERA_HEIGHT, "pitch_deg": CAMERA_PITCH_DEG, "fov_deg": FOV_DEG},
+        "goal": {"gap_m": GOAL_GAP, "half_angle_deg": GOAL_HALF_ANGLE_DEG},
+    }
+
+
 def resolve_target(name: str) -> str:
     """A target name from TARGETS or a URDF path -> an absolute URDF path."""
     if name in TARGETS:
@@ -504,13 +517,4 @@ class OfficeWorld:
 
     def layout(self) -> dict:
         """The room as plain data (for manifests and top-down maps)."""
-        return {
-            "room_m": [ROOM_W, ROOM_D],
-            "furniture": [
-                {"kind": k, "xy": list(xy), "size": list(size), "rgba": list(rgba)} for k, xy, size, rgba in FURNITURE
-            ],
-            "robot_radius_m": ROBOT_RADIUS,
-            "target_radii_m": [round(r, 4) for r in self.target_radii],
-            "camera": {"height_m": CAMERA_HEIGHT, "pitch_deg": CAMERA_PITCH_DEG, "fov_deg": FOV_DEG},
-            "goal": {"gap_m": GOAL_GAP, "half_angle_deg": GOAL_HALF_ANGLE_DEG},
-        }
+        return {**room_layout(), "target_radii_m": [round(r, 4) for r in self.target_radii]}
