@@ -132,9 +132,9 @@ def cmd_evaluate(args):
     mrun = run.model_path(args.policy)
     mcfg = model.cfg
     if args.mode == "offline":
-        if args.targets or args.obstacle or args.export:
-            raise ValueError("--targets, --obstacle and --export are for --mode online; offline dreams on the "
-                             "recording's frames")
+        if args.targets or args.obstacle or args.export or args.precision != "float32":
+            raise ValueError("--targets, --obstacle, --export and --precision are for --mode online; offline "
+                             "dreams on the recording's frames")
         model_cfg = train.load_run_config(mrun)[0]
         root = args.data or model_cfg.data
         rec = train.model_inputs(data.load(root), mcfg)
@@ -147,12 +147,13 @@ def cmd_evaluate(args):
 
         targets = args.targets or office.SEEN_TARGETS
         if args.export:
-            decide = online.export_decider(args.export)
+            decide = online.export_decider(args.export, args.precision)
         else:
-            decide = online.jax_decider(model, mparams, policy, pparams, args.seed)
+            decide = online.jax_decider(model, mparams, policy, pparams, args.seed, args.precision)
         result = online.evaluate(decide, cfg.task, args.trials, args.seed, targets, args.obstacle, mcfg.image_size,
                                  occupancy=mcfg.variant == "occupancy", progress=not args.quiet)
-        result.update({"targets": list(targets), "obstacle": args.obstacle, "through_export": args.export})
+        result.update({"targets": list(targets), "obstacle": args.obstacle, "through_export": args.export,
+                       "precision": args.precision})
         tag = {office.SEEN_TARGETS: "seen", office.UNSEEN_TARGETS: "unseen"}.get(tuple(targets), "custom")
         tag += "_obstacle" if args.obstacle else ""
         layout = office.room_layout()
@@ -307,6 +308,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--obstacle", action="store_true", help="online: the obstacle world (Table VIII)")
     p.add_argument("--export", help="online: act through this exported policy.npz (dreamjax.robot, numpy) "
                                     "instead of the JAX model")
+    p.add_argument("--precision", choices=["float32", "float64"], default="float32",
+                   help="online: compute the policy in float32 (as trained) or float64 (to compare the JAX and "
+                        "export loops trial for trial; float32 loops part ways through round-off)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="result file (default: <policy>/eval_<mode>_<task>_<tag>.json)")
     p.add_argument("--plot", help="top-down trajectory picture (default: beside the JSON, .png)")

@@ -195,12 +195,37 @@ def test_bench_runs_single_threaded(exported):
 
 
 def test_online_through_the_export_matches_the_jax_path(exported):
+    """In float64 both loops compute the same function to ~1e-12, so every trial takes
+    the same actions and poses; in float32 they agree to round-off and may part ways."""
     pol, npz = exported
     _, model, mparams, policy, actor = run.load_policy(pol)
-    kw = dict(task="approach", trials=2, seed=4, targets=("duck", "mug"), image_size=32, horizon=5, progress=False)
-    via_jax = online.evaluate(online.jax_decider(model, mparams, policy, actor), **kw)
-    via_numpy = online.evaluate(online.export_decider(npz), **kw)
+    kw = dict(task="approach", trials=3, seed=4, targets=("duck", "mug"), image_size=32, horizon=6, progress=False)
+    via_jax = online.evaluate(online.jax_decider(model, mparams, policy, actor, precision="float64"), **kw)
+    via_numpy = online.evaluate(online.export_decider(npz, precision="float64"), **kw)
     assert via_jax["success_rate"] == via_numpy["success_rate"]
+    assert sum(t["steps"] for t in via_jax["per_trial"]) > 0
     for a, b in zip(via_jax["per_trial"], via_numpy["per_trial"]):
-        assert a["steps"] == b["steps"] and a["success"] == b["success"]
-        np.testing.assert_allclose(a["poses"], b["poses"], atol=2e-3)
+        assert (a["steps"], a["success"], a["stopped_by_goal"]) == (b["steps"], b["success"], b["stopped_by_goal"])
+        assert a["actions"] == b["actions"] and a["poses"] == b["poses"]
+    f32 = online.evaluate(online.export_decider(npz), **kw)
+    for a, b in zip(f32["per_trial"], via_numpy["per_trial"]):
+        np.testing.assert_allclose(a["actions"][:1], b["actions"][:1], atol=1e-3)
+
+
+def test_float64_parity_with_flax(exported, tiny_recording):
+    pol, npz = exported
+    _, model, mparams, _, actor = run.load_policy(pol)
+    images = data.load(tiny_recording).images[:4]
+    decide = online.jax_decider(model, mparams, P.deterministic, actor, precision="float64")
+    robot = Policy.load(npz, dtype=np.float64)
+    for image in images:
+        (a, g), (b, h) = decide(0, image), robot.act(image, rgb=True)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+        assert abs(g - h) < 1e-12
+
+
+def test_precision_is_checked(exported):
+    with pytest.raises(ValueError, match="precision"):
+        online.export_decider(exported[1], precision="float16")
+    with pytest.raises(ValueError, match="dtype"):
+        Policy.load(exported[1], dtype=np.int32)

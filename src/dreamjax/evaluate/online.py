@@ -9,12 +9,21 @@ robot as in recording. Success rules: ``evaluate/common.py``.
 
 ``decide`` is the policy's side of the loop: ``decide(key, image uint8 (H, W, 3)) ->
 (action (3,), goal probability)``. :func:`jax_decider` builds it from the Flax model;
-the exported numpy module provides the same call.
+the exported numpy module provides the same call (:func:`export_decider`).
+
+``precision``: both deciders compute in float32 by default, as trained and exported.
+The loop is chaotic: a 1e-6 difference in an action moves an edge across a pixel a few
+steps later, so two float32 implementations that sum in different orders (XLA's and
+numpy's BLAS) part ways in a few trials of hundreds (measured: 197 of 200 agreed).
+With ``"float64"`` both compute the same float32 weights in double precision (JAX
+under ``enable_x64``); their differences fall to ~1e-12 and the trials agree one for
+one, which is how the export's closed loop is checked against the JAX one.
 """
 
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
@@ -27,8 +36,22 @@ from dreamjax.world import office
 MAX_RESETS = 200
 
 
-def jax_decider(model, mparams, policy, pparams, seed: int = 0):
+PRECISIONS = ("float32", "float64")
+
+
+def _check_precision(precision: str):
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+
+
+def jax_decider(model, mparams, policy, pparams, seed: int = 0, precision: str = "float32"):
     """``decide(key_index, image) -> (action (3,), goal probability)`` through JAX."""
+    _check_precision(precision)
+    wide = precision == "float64"
+    with jax.enable_x64(wide):
+        cast = (lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), t)) if wide else (lambda t: t)
+        mparams, pparams = cast(mparams), cast(pparams)
+        base = make_key(seed)
 
     @jax.jit
     def step(key, images):
@@ -36,20 +59,21 @@ def jax_decider(model, mparams, policy, pparams, seed: int = 0):
         a, _ = policy(pparams, key, s)
         return a[0], model.goal_prob(mparams, s)[0]
 
-    base = make_key(seed)
-
     def decide(i, image):
-        a, g = step(jax.random.fold_in(base, i), image[None])
-        return np.asarray(a, np.float64), float(g)
+        with jax.enable_x64(wide):
+            x = image[None].astype(np.float64) / 255.0 if wide else image[None]
+            a, g = step(jax.random.fold_in(base, i), x)
+            return np.asarray(a, np.float64), float(g)
 
     return decide
 
 
-def export_decider(weights: str):
+def export_decider(weights: str, precision: str = "float32"):
     """``decide`` through the numpy robot module (the world plays the robot)."""
     from dreamjax.robot import Policy
 
-    policy = Policy.load(weights)
+    _check_precision(precision)
+    policy = Policy.load(weights, dtype=np.dtype(precision))
     return lambda i, image: policy.act(image, rgb=True)
 
 

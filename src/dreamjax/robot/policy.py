@@ -71,8 +71,12 @@ class Policy:
     """An exported policy. ``act(frame)`` -> (action (3,) float64 in physical units
     (d_alpha_deg, d_v_cm, d_omega_deg), goal probability)."""
 
-    def __init__(self, meta: dict, arrays: dict, path: str = ""):
-        self.meta, self.arrays, self.path = meta, arrays, path
+    def __init__(self, meta: dict, arrays: dict, path: str = "", dtype=np.float32):
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in (np.float32, np.float64):
+            raise ValueError(f"dtype must be float32 or float64, got {self.dtype}")
+        self.meta, self.path = meta, path
+        self.arrays = {k: v.astype(self.dtype, copy=False) for k, v in arrays.items()}
         self.size = int(meta["input"]["size"])
         self.low = np.asarray(meta["actions"]["low"], np.float64)
         self.high = np.asarray(meta["actions"]["high"], np.float64)
@@ -80,9 +84,10 @@ class Policy:
         self.networks = meta["networks"]
 
     @classmethod
-    def load(cls, path: str) -> "Policy":
+    def load(cls, path: str, dtype=np.float32) -> "Policy":
         """Load ``policy.npz`` and the ``policy.json`` beside it, checking the schema
-        version, the fingerprint and every array's name, shape and dtype."""
+        version, the fingerprint and every array's name, shape and dtype. ``dtype``:
+        the precision to compute in (float32 as exported; float64 for reference runs)."""
         jpath = json_path(path)
         for p in (path, jpath):
             if not os.path.isfile(p):
@@ -127,12 +132,12 @@ class Policy:
                 raise PolicyFileError(f"{path}: array {name} has dtype {a.dtype}, expected float32")
             if not np.isfinite(a).all():
                 raise PolicyFileError(f"{path}: array {name} holds NaN or inf")
-        return cls(meta, arrays, path)
+        return cls(meta, arrays, path, dtype)
 
     # -- frames ------------------------------------------------------------------------
     def prepare(self, frame, rgb: bool = False) -> np.ndarray:
-        """A camera frame (H, W, 3) uint8, BGR unless ``rgb`` -> float32 (S, S, 3) RGB in
-        [0, 1], resized (INTER_AREA) as recordings are."""
+        """A camera frame (H, W, 3) uint8, BGR unless ``rgb`` -> (S, S, 3) RGB in [0, 1]
+        (the policy's dtype), resized (INTER_AREA) as recordings are."""
         f = np.asarray(frame)
         if f.size == 0:
             raise FrameError(f"empty frame (shape {f.shape})")
@@ -146,7 +151,7 @@ class Policy:
             import cv2
 
             f = cv2.resize(np.ascontiguousarray(f), (self.size, self.size), interpolation=cv2.INTER_AREA)
-        return f.astype(np.float32) / np.float32(255.0)
+        return f.astype(self.dtype) / self.dtype.type(255.0)
 
     # -- the networks ----------------------------------------------------------------------
     def state(self, x) -> np.ndarray:
@@ -165,9 +170,10 @@ class Policy:
 
     def to_action(self, u) -> np.ndarray:
         """Pre-squash u (..., 3) -> physical units: low + (tanh(u) + 1) / 2 (high - low),
-        in float32 as the JAX side computes it."""
-        low, high = self.low.astype(np.float32), self.high.astype(np.float32)
-        a = low + (np.tanh(u.astype(np.float32)) + np.float32(1.0)) * np.float32(0.5) * (high - low)
+        in the policy's dtype as the JAX side computes it."""
+        t = self.dtype.type
+        low, high = self.low.astype(self.dtype), self.high.astype(self.dtype)
+        a = low + (np.tanh(u.astype(self.dtype)) + t(1.0)) * t(0.5) * (high - low)
         return a.astype(np.float64)
 
     def forward(self, x, sample: bool = False, rng: np.random.Generator | None = None):
