@@ -19,6 +19,10 @@ class CountingModel:
     def goal_prob(self, params, s):
         return (s[:, 0] >= s[:, 1]).astype(jnp.float32)
 
+    def dream_step(self, params, s, a):
+        nxt = self.step(params, s, a)
+        return nxt, self.goal_prob(params, nxt)
+
 
 def forward(_, key, s):
     a = jnp.broadcast_to(jnp.array([0.0, 10.0, 0.0]), (s.shape[0], 3))

@@ -10,6 +10,7 @@ import pytest
 from dreamjax import config as C
 from dreamjax.dream import train
 from dreamjax.model.dreaming import param_shapes
+from dreamjax.rng import make_key
 
 from tests.conftest import tiny_train_cfg as tiny_cfg
 
@@ -124,7 +125,7 @@ def test_multi_step_terms_follow_the_open_loop_dream(trained, tiny_recording, tm
     i_t, a_t, _, _, a_more, i_more, g_more = batch
     s = model.state(params, i_t)
     f1 = model.step(params, s, a_t)
-    state, goal = train.rollout_terms(model, params, f1, batch, 2.0)
+    state, goal = train.rollout_terms(model, params, f1[None], batch, 2.0)
     f2 = model.step(params, f1, a_more[:, 0])
     f3 = model.step(params, f2, a_more[:, 1])
     enc = lambda x: model.state(params, x)
@@ -138,3 +139,28 @@ def test_multi_step_terms_follow_the_open_loop_dream(trained, tiny_recording, tm
     assert np.isfinite(last["rollout_state"]) and np.isfinite(last["rollout_goal"])
     with pytest.raises(train.TrainingError, match="rollout_steps must be >= 1"):
         train.train(str(tmp_path / "k0"), tiny_cfg(tiny_recording, "train.rollout_steps=0"), progress=False)
+
+
+def test_an_ensemble_trains_every_member_and_resumes(tiny_recording, tmp_path, interrupt_after_first_checkpoint):
+    """model.ensemble=3: K transitions from different inits, each fitted (its state loss
+    falls), and the run resumes as any other."""
+    cfg = tiny_cfg(tiny_recording, "train.epochs=2", "model.ensemble=3", "train.rollout_steps=2")
+    whole = str(tmp_path / "whole")
+    train.train(whole, cfg, progress=False)
+    model, params, _ = train.load_run(whole)
+    k = params["transition"]["conv_0"]["kernel"]
+    assert k.shape[0] == 3 and not np.allclose(k[0], k[1])
+    rec = train.data.load(tiny_recording)
+    i_t, a_t, i_t1, _ = rec.pairs(np.arange(8))
+    s, target = model.state(params, i_t), model.state(params, i_t1)
+    fresh = {**params, "transition": model.init(make_key(5))["transition"]}
+    err = lambda p: jnp.sum((model.step_members(p, model.tile(s), a_t) - target) ** 2, axis=(2, 3, 4)).mean(1)
+    assert np.all(err(params) < 0.7 * err(fresh))  # every member fitted, not just their mean
+    part = str(tmp_path / "part")
+    disarm = interrupt_after_first_checkpoint()
+    with pytest.raises(KeyboardInterrupt):
+        train.train(part, cfg, progress=False)
+    disarm()
+    train.train(part, cfg, resume=True, progress=False)
+    resumed = train.load_run(part)[1]
+    jax.tree_util.tree_map(np.testing.assert_array_equal, params, resumed)

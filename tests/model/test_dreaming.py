@@ -1,3 +1,5 @@
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -143,3 +145,26 @@ def test_bad_config_values_are_rejected():
         ModelConfig(image_size=48)
     with pytest.raises(ValueError, match="model.action_rep"):
         ModelConfig(action_rep="x")
+
+
+def test_an_ensemble_steps_with_the_members_mean_and_a_unanimous_goal():
+    cfg = ModelConfig(image_size=32, state_channels=8, encoder_channels=(4, 8, 8), decoder_channels=(8, 8, 4, 3),
+                      ensemble=3)
+    m = DreamingModel(cfg)
+    p = m.init(make_key(0))
+    assert p["transition"]["conv_3"]["kernel"].shape == (3, 1, 1, 256, 8)
+    s = jax.random.normal(make_key(1), (5, 2, 2, 8))
+    a = jnp.tile(jnp.array([[10.0, 5.0, -3.0]]), (5, 1))
+    single = DreamingModel(dataclasses.replace(cfg, ensemble=1))
+    member = lambda k: {**p, "transition": jax.tree_util.tree_map(lambda x: x[k], p["transition"])}
+    each = [single.step(member(k), s, a) for k in range(3)]
+    np.testing.assert_allclose(m.step(p, s, a), sum(each) / 3, rtol=1e-5, atol=1e-5)
+    nxt, g = m.dream_step(p, s, a)
+    np.testing.assert_allclose(nxt, sum(each) / 3, rtol=1e-5, atol=1e-5)
+    want = np.min([single.goal_prob(p, e) for e in each], axis=0)
+    np.testing.assert_allclose(g, want, rtol=1e-5)
+    assert not np.allclose(each[0], each[1])
+    with pytest.raises(ValueError, match="model.ensemble"):
+        ModelConfig(ensemble=0)
+    with pytest.raises(ValueError, match="model.ensemble"):
+        ModelConfig(variant="e2c", ensemble=2)

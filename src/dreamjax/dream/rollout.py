@@ -6,7 +6,9 @@ population) and over keys (seeds). Each step
 
     a_t ~ pi(a | s_t),  s_t+1 = f(s_t, a_t),  r_t = reward(H(s_t+1), a_t),
 
-and a trajectory ends when the goal detector fires, H(s) > 0.5 (or at T). Steps after
+and a trajectory ends when the goal detector fires, H(s) > 0.5 (or at T); with a
+transition ensemble, when it fires on every member's prediction
+(``DreamingModel.dream_step``). Steps after
 the end are masked (mask 0, reward 0) and the state is held. A trajectory whose start
 state already is a goal takes no step. Given ``actions`` instead of a policy it runs
 open loop (real-vs-dreamed comparisons, Fig. 4; MPC's candidate sequences).
@@ -91,8 +93,7 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
             a, u = policy(policy_params, k, s)
         else:
             a, u = given, jnp.zeros_like(given)
-        s_next = model.step(params, s, a)
-        g = model.goal_prob(params, s_next)
+        s_next, g = model.dream_step(params, s, a)
         hit = g > GOAL_THRESHOLD
         m = alive.astype(jnp.float32)
         r = reward(task, hit, a) * m

@@ -93,24 +93,35 @@ def _weighted_bce(logit, label, pos_weight):
 
 def rollout_terms(model: DreamingModel, params, f, batch, pos_weight):
     """Multi-step terms (``train.rollout_steps`` k > 1, beyond the paper's one-step
-    Eq. 3): from the first prediction f = f(s_t, a_t), keep stepping open loop with
-    a_t+1..t+k-1 and add, for each predicted state, its L2 distance to Enc(I_t+j) (held
-    fixed) and the goal loss of R on it (labels goal_t+j), so that dreams stay on the
-    encoder's states and R recognises goals in dreamed states. Means over the k-1 steps."""
+    Eq. 3): from the first predictions f (K, B, *state) (one per ensemble member),
+    keep stepping open loop with a_t+1..t+k-1 and add, for each predicted state, its
+    L2 distance to Enc(I_t+j) (held fixed) and the goal loss of R on it (labels
+    goal_t+j), so that dreams stay on the encoder's states and R recognises goals in
+    dreamed states. Means over the k-1 steps and the members."""
     a_more, i_more, g_more = batch[4:]
     b, k1 = a_more.shape[:2]
     x = i_more.reshape(b * k1, *i_more.shape[2:]).astype(jnp.float32) / 255.0
-    targets = jax.lax.stop_gradient(model.state(params, x)).reshape(b, k1, *f.shape[1:])
+    targets = jax.lax.stop_gradient(model.state(params, x)).reshape(b, k1, *f.shape[2:])
 
     def step(f, inp):
         a, target, label = inp
-        f = model.step(params, f, a)
-        goal = _weighted_bce(model.goal_logit(params, jax.lax.stop_gradient(f)), label, pos_weight)
-        return f, (jnp.mean(_sse(f, target)), goal)
+        f = model.step_members(params, f, a)
+        return f, (member_state_loss(f, target), member_goal_loss(model, params, f, label, pos_weight))
 
     _, (state, goal) = jax.lax.scan(step, f, (jnp.swapaxes(a_more, 0, 1), jnp.swapaxes(targets, 0, 1),
                                               jnp.swapaxes(g_more, 0, 1)))
     return state.mean(), goal.mean()
+
+
+def member_state_loss(f, target):
+    """Mean over members and batch of ||f_k - target||^2: f (K, B, *state)."""
+    return jnp.mean(jax.vmap(_sse, in_axes=(0, None))(f, target))
+
+
+def member_goal_loss(model: DreamingModel, params, f, label, pos_weight):
+    """R's loss on every member's (fixed) prediction f (K, B, *state), averaged."""
+    logits = jax.vmap(lambda x: model.goal_logit(params, x))(jax.lax.stop_gradient(f))
+    return jnp.mean(jax.vmap(_weighted_bce, in_axes=(0, None, None))(logits, label, pos_weight))
 
 
 def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_weight, target=None):
@@ -124,20 +135,21 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     if tc.stop_grad_target:
         mu1 = sg(mu1)
     if not model.cfg.has_decoder:  # standard_reward, imagenet, occupancy
-        f = model.step(params, sg(mu), a_t)
-        state = jnp.mean(_sse(f, sg(mu1)))
+        fk = model.step_members(params, model.tile(sg(mu)), a_t)
+        state = member_state_loss(fk, sg(mu1))
         goal = _weighted_bce(model.goal_logit(params, mu1), g_t1, pos_weight) + \
-            _weighted_bce(model.goal_logit(params, sg(f)), g_t1, pos_weight)
+            member_goal_loss(model, params, fk, g_t1, pos_weight)
         loss = goal + tc.future_weight * state
         named = {"state": state, "goal": goal}
         if len(batch) > 4:
-            named["rollout_state"], named["rollout_goal"] = rollout_terms(model, params, f, batch, pos_weight)
+            named["rollout_state"], named["rollout_goal"] = rollout_terms(model, params, fk, batch, pos_weight)
             loss = loss + tc.future_weight * named["rollout_state"] + named["rollout_goal"]
         return loss, {"loss": loss, **named}
     s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
     if model.cfg.variant == "e2c":
         return e2c_loss(model, tc, params, batch, (x_t, x_t1), (mu, log_var, s), pos_weight)
-    f = model.step(params, s, a_t)
+    fk = model.step_members(params, model.tile(s), a_t)
+    f = fk.mean(axis=0)  # the ensemble's prediction (the single f for ensemble 1)
     b = x_t.shape[0]
     if model.cfg.variant == "tsd" and jnp.ndim(target) == 1:  # grouped batch: group g -> decoder target[g]
         g = target.shape[0]
@@ -149,13 +161,13 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     recon = jnp.mean(_sse(both[:b], x_t))
     future_recon = jnp.mean(_sse(both[b:], x_t1))
     kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=tuple(range(1, mu.ndim))))  # Eq. (1)
-    state = jnp.mean(_sse(f, mu1))
+    state = member_state_loss(fk, mu1)
     goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
-        _weighted_bce(model.goal_logit(params, sg(f)), g_t1, pos_weight)
+        member_goal_loss(model, params, fk, g_t1, pos_weight)
     loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + goal
     named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
     if len(batch) > 4:
-        named["rollout_state"], named["rollout_goal"] = rollout_terms(model, params, f, batch, pos_weight)
+        named["rollout_state"], named["rollout_goal"] = rollout_terms(model, params, fk, batch, pos_weight)
         loss = loss + tc.future_weight * named["rollout_state"] + named["rollout_goal"]
     return loss, {"loss": loss, **named}
 

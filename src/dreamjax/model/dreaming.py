@@ -15,6 +15,14 @@ Choices where the paper is silent, each a config field:
   time), and a LeakyReLU would squash every negative target by 5x, so the default is a
   linear last layer ("leaky_relu" restores the paper's reading).
 * the encoder's second head outputs log sigma^2 (unconstrained), sigma = exp(h / 2).
+
+Beyond the paper, ``ensemble`` K > 1 trains K transitions from different
+initialisations on the same batches (their parameters gain a leading member axis).
+A dream then steps with the members' mean, and counts a goal only where H fires on
+every member's prediction (:meth:`DreamingModel.dream_step`): a policy cannot collect
+the goal reward in states the members disagree about, which is where a single model
+is most easily exploited (the pessimism of offline model-based RL, e.g. MOReL,
+Kidambi et al. 2020).
 """
 
 from __future__ import annotations
@@ -57,6 +65,7 @@ class ModelConfig:
     num_targets: int = 1
     features: str = ""
     fast: bool = True
+    ensemble: int = 1
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -65,6 +74,8 @@ class ModelConfig:
             raise ValueError(f"model.action_rep must be one of {ACTION_REPS}, got {self.action_rep!r}")
         if self.transition_out not in ("linear", "leaky_relu"):
             raise ValueError(f"model.transition_out must be 'linear' or 'leaky_relu', got {self.transition_out!r}")
+        if self.ensemble < 1 or (self.ensemble > 1 and self.variant == "e2c"):
+            raise ValueError(f"model.ensemble must be >= 1 (and 1 for e2c), got {self.ensemble}")
         encoder_plan(self)  # raises on sizes that do not fit
         decoder_plan(self)
 
@@ -250,7 +261,8 @@ class Reward(nn.Module):
 class DreamingModel:
     """The four modules and their pure functions of ``params``.
 
-    ``params["decoder"]`` has a leading target axis (size num_targets) for ``tsd``.
+    ``params["decoder"]`` has a leading target axis (size num_targets) for ``tsd``,
+    ``params["transition"]`` a leading member axis (size ensemble) when ensemble > 1.
     """
 
     def __init__(self, cfg: ModelConfig):
@@ -271,7 +283,7 @@ class DreamingModel:
         s = jnp.zeros((1, *cfg.state_shape()), jnp.float32)
         params = {
             "encoder": self._encoder_init(k1, img),
-            "transition": self.transition.init(k2, s, jnp.zeros((1, 3), jnp.float32))["params"],
+            "transition": self._transition_init(k2, s),
             "reward": self.reward.init(k3, s)["params"],
         }
         if cfg.variant == "tsd":
@@ -280,6 +292,10 @@ class DreamingModel:
         elif self.decoder is not None:
             params["decoder"] = self.decoder.init(k4, s)["params"]
         return params
+
+    def _transition_init(self, key, s):
+        init = lambda k: self.transition.init(k, s, jnp.zeros((1, 3), jnp.float32))["params"]
+        return init(key) if self.cfg.ensemble == 1 else jax.vmap(init)(jax.random.split(key, self.cfg.ensemble))
 
     def _encoder_init(self, key, img):
         if self.cfg.variant == "occupancy":
@@ -323,8 +339,31 @@ class DreamingModel:
         return jax.vmap(lambda p: self.decoder.apply({"params": p}, s))(params["decoder"])
 
     def step(self, params, s, a):
-        """f(s, a): (B, *state), (B, 3) physical actions -> next state."""
-        return self.transition.apply({"params": params["transition"]}, s, a)
+        """f(s, a): (B, *state), (B, 3) physical actions -> next state (B, *state); with
+        an ensemble, the members' mean."""
+        if self.cfg.ensemble == 1:
+            return self.transition.apply({"params": params["transition"]}, s, a)
+        return self.step_members(params, self.tile(s), a).mean(axis=0)
+
+    def tile(self, s):
+        """One state per ensemble member: (B, *state) -> (K, B, *state)."""
+        return jnp.broadcast_to(s, (self.cfg.ensemble, *s.shape))
+
+    def step_members(self, params, s, a):
+        """Each member k steps its own state: s (K, B, *state), a (B, 3) -> (K, B, *state)."""
+        if self.cfg.ensemble == 1:
+            return self.transition.apply({"params": params["transition"]}, s[0], a)[None]
+        return jax.vmap(lambda p, sk: self.transition.apply({"params": p}, sk, a))(params["transition"], s)
+
+    def dream_step(self, params, s, a):
+        """One dreamed step: (next state (B, *state), its goal probability (B,)).
+        With an ensemble the next state is the members' mean and the goal probability
+        the smallest H over the members' predictions, so a goal needs them all."""
+        if self.cfg.ensemble == 1:
+            nxt = self.step(params, s, a)
+            return nxt, self.goal_prob(params, nxt)
+        f = self.step_members(params, self.tile(s), a)
+        return f.mean(axis=0), jax.vmap(lambda x: self.goal_prob(params, x))(f).min(axis=0)
 
     def step_e2c(self, params, s, a):
         """E2C: (next mean, (v, r)) where A = I + v r^T, for the KL of its loss."""
