@@ -59,10 +59,21 @@ def test_evaluate_model_and_dream_on_a_trained_run(tiny_run, tmp_path, capsys):
         assert key in printed
     m = json.load(open(out))
     assert m["D1"] > 0 and m["D2"] > 0 and 0 < m["recon_mse"] < 1 and m["evaluated_on"] == "the run's validation episodes"
+    assert "plans" not in m
     png = str(tmp_path / "dreams.png")
     assert main(["dream", "--model", tiny_run, "--out", png, "--steps", "4", "--rows", "2"]) == 0
     img = cv2.imread(png)
     assert img.shape[0] > 4 * 32 and img.shape[1] > 5 * 64
+
+
+def test_evaluate_model_compares_the_dreamed_plans(tiny_run, eval_recording, tmp_path, capsys):
+    out = str(tmp_path / "m.json")
+    assert main(["evaluate-model", "--model", tiny_run, "--plans", eval_recording, "--json", out]) == 0
+    assert "oracle margin" in capsys.readouterr().out
+    plans = json.load(open(out))["plans"]
+    assert plans["data"] == eval_recording and set(plans) >= {"constant", "oracle", "oracle_margin", "starts"}
+    assert main(["evaluate-model", "--model", tiny_run, "--plans", str(tmp_path / "none")]) == 2
+    assert "not found" in capsys.readouterr().err
 
 
 def test_train_model_cli_errors(tmp_path, capsys):

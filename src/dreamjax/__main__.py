@@ -85,6 +85,17 @@ def cmd_evaluate_model(args):
         v = m[k]
         print(f"{k:>15}: {'n/a' if v is None else f'{v:.4f}'}")
     print(f"{'':>15}  ({m['pairs']} pairs, {m['goal_frames']} goal frames, {which} of {root})")
+    if args.plans:
+        from dreamjax.evaluate import offline
+
+        plans = offline.plan_check(model, params, train.model_inputs(data.load(args.plans), cfg.model))
+        m["plans"] = {"data": args.plans, **plans}
+        for name in ("constant", "oracle"):
+            r = plans[name]
+            print(f"{name + ' plan':>15}: dreamed return {r['dream_return']:7.2f}, dreamed goal rate "
+                  f"{r['dream_goal_rate']:.2f}, real success {100 * r['real_success']:.0f}%")
+        print(f"{'oracle margin':>15}: {plans['oracle_margin']:.2f}  ({plans['starts']} starts of {args.plans}; "
+              f"> 0 when the dream rewards turning to the target over driving straight)")
     if args.json:
         data.write_json(args.json, m)
         print(f"wrote {args.json}")
@@ -273,6 +284,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, help="train-model run folder")
     p.add_argument("--data", help="recording (default: the run's own; then its validation episodes are used)")
     p.add_argument("--json", help="also write the metrics to this JSON file")
+    p.add_argument("--plans", metavar="DATA", help="also dream the constant-forward and the oracle "
+                   "turn-then-drive approach plans from this recording's starts (poses needed, e.g. "
+                   "data/office_eval) and compare their dreamed returns")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_evaluate_model)
 

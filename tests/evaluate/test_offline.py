@@ -75,3 +75,32 @@ def test_offline_needs_poses(constant, eval_recording):
     rec.poses = None
     with pytest.raises(StageError, match="needs poses"):
         offline.evaluate(model, mparams, policy, pparams, rec, "approach", trials=2)
+
+
+def test_oracle_plan_turns_to_the_target_then_drives():
+    from types import SimpleNamespace
+
+    rec = SimpleNamespace(poses=np.array([[0.0, 0.0, 0.0], [0.0, 0.0, math.pi]]),
+                          target_xy=np.array([[1.0, 1.0], [1.0, -0.2]]))
+    plans = offline.oracle_actions(rec, [0, 1], horizon=3)
+    np.testing.assert_allclose(plans[0], [[30.0, 0.0, 15.0], [0.0, 20.0, 0.0], [0.0, 20.0, 0.0]], atol=1e-4)
+    assert math.degrees(office.bearing(rec.poses[1], rec.target_xy[1])) == pytest.approx(168.69, abs=0.01)
+    np.testing.assert_allclose(plans[1, 0], [30.0, 0.0, 30.0])  # beyond 60 degrees: both turns at their limit
+
+
+def test_plan_check_compares_the_dreamed_plans(constant, eval_recording):
+    _, model, mparams, _, _ = constant
+    rec = data.load(eval_recording)
+    frames = offline.start_frames(rec)
+    radii = offline.target_radii(rec)
+    plans = offline.oracle_actions(rec, frames)
+    unstopped = [offline.dead_reckon("approach", rec.poses[f], plans[n], np.ones(len(plans[n])), rec.target_xy[f],
+                                     radii[rec.target_id[f]])["success"] for n, f in enumerate(frames)]
+    assert all(unstopped)  # on the known geometry the oracle always reaches the target
+    out = offline.plan_check(model, mparams, rec)
+    assert out["starts"] == len(frames)
+    assert out["oracle_margin"] == pytest.approx(out["oracle"]["dream_return"] - out["constant"]["dream_return"])
+    for name in ("constant", "oracle"):
+        assert 0.0 <= out[name]["real_success"] <= 1.0 and 0.0 <= out[name]["dream_goal_rate"] <= 1.0
+        assert -30.0 <= out[name]["dream_return"] <= 100.0
+    assert out == offline.plan_check(model, mparams, rec)

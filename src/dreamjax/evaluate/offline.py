@@ -99,6 +99,45 @@ def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, tr
     return common.summarize(task, "offline", records), kept
 
 
+def oracle_actions(rec: data.Recording, frames, horizon: int = common.HORIZON) -> np.ndarray:
+    """The plan that solves approach on the known geometry, (N, T, 3): first turn in
+    place toward the target (d_alpha, then d_omega, each within +-30 degrees), then
+    drive 20 cm straight every step."""
+    plans = np.zeros((len(frames), horizon, 3), np.float32)
+    plans[:, 1:, 1] = 20.0
+    for n, f in enumerate(frames):
+        b = np.degrees(office.bearing(rec.poses[f], rec.target_xy[f]))
+        plans[n, 0, 0] = np.clip(b, -30.0, 30.0)
+        plans[n, 0, 2] = np.clip(b - plans[n, 0, 0], -30.0, 30.0)
+    return plans
+
+
+def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZON) -> dict:
+    """Can the dream tell the right behaviour from the wrong one? From every start frame
+    of ``rec``, dream two open-loop approach plans, constant forward and the oracle
+    turn-then-drive of :func:`oracle_actions`, and report for each its mean dreamed
+    return, its dreamed goal rate and its real success by dead reckoning, stopping
+    where the dream's H fires. Real success of the oracle is near 1 on any model; a
+    dream that policies can learn from must also give it the higher return
+    (``oracle_margin`` > 0, in reward units)."""
+    frames = start_frames(rec)
+    radii = target_radii(rec)
+    s0 = model.state(mparams, jnp.asarray(rec.images[frames]))
+    constant = np.zeros((len(frames), horizon, 3), np.float32)
+    constant[:, :, 1] = 20.0
+    out = {"starts": int(len(frames))}
+    for name, plans in (("constant", constant), ("oracle", oracle_actions(rec, frames, horizon))):
+        d = R.rollout(model, mparams, None, None, make_key(0), s0, actions=jnp.asarray(plans))
+        mask = np.asarray(d.mask)
+        success = [dead_reckon("approach", rec.poses[f], plans[n], mask[n], rec.target_xy[f],
+                               radii[rec.target_id[f]])["success"] for n, f in enumerate(frames)]
+        out[name] = {"dream_return": float(d.returns.mean()),
+                     "dream_goal_rate": float(np.mean((np.asarray(d.goal[:, 1:]) > R.GOAL_THRESHOLD).any(axis=1))),
+                     "real_success": float(np.mean(success))}
+    out["oracle_margin"] = out["oracle"]["dream_return"] - out["constant"]["dream_return"]
+    return out
+
+
 def dream_vs_real(model, mparams, rec: data.Recording, result: dict, kept: dict, steps: int = 10) -> np.ndarray:
     """Pairs of rows for the first trials: what the robot would see at its dead-reckoned
     poses (rendered in the office, for the office's own recordings without the pipe; the
