@@ -7,7 +7,7 @@ Records the 5,000-action recording if it is missing, trains each variant and see
 its own process (structural choices are separate processes; run folders
 ``<runs>/<variant>_seed<N>``), evaluates it on the held-out episodes and prints the
 table, with the mean and the spread over seeds when there are several; everything
-lands in ``--runs`` (``table2.json``).
+lands in ``--runs`` (``table2.json``, updated per variant).
 Finished runs are kept and reused, interrupted ones resumed. Standard-ImageNet needs a
 pretrained extractor file: ``--variants imagenet --set model.features=PATH.npz``.
 """
@@ -51,8 +51,11 @@ def main(argv=None):
             return f"{text:>{width}}"
         print(f"{v:<16} {f('D1')} {f('D2')} {f('recon_mse', 7)} {f('goal_precision', 7)} {f('goal_recall', 7)}   "
               f"{PAPER[v][0]:.2f}, {PAPER[v][1]:.3f}")
-    with open(os.path.join(args.runs, "table2.json"), "w") as fh:
-        json.dump(rows, fh, indent=2)
+    path = os.path.join(args.runs, "table2.json")
+    table = json.load(open(path)) if os.path.exists(path) else {}
+    table.update(rows)  # variants not run this time keep their rows
+    with open(path, "w") as fh:
+        json.dump(table, fh, indent=2)
 
 
 def train_and_evaluate(args, variant: str, seed: int) -> dict:

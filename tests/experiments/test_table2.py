@@ -18,3 +18,6 @@ def test_table2_trains_each_seed_and_reports_the_spread(tiny_recording, tmp_path
         cfg = json.load(open(os.path.join(runs, f"conv_seed{seed}", "config.json")))["config"]
         assert cfg["seed"] == seed and cfg["train"]["epochs"] == 1
     assert "+-" in capsys.readouterr().out
+    table2_state_models.main(argv[:5] + ["linear", "--seeds", "0", "--epochs", "1", "--set", *TINY_MODEL])
+    table = json.load(open(os.path.join(runs, "table2.json")))
+    assert set(table) == {"conv", "linear"} and table["conv"] == rows
