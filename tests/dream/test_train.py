@@ -164,3 +164,20 @@ def test_an_ensemble_trains_every_member_and_resumes(tiny_recording, tmp_path, i
     train.train(part, cfg, resume=True, progress=False)
     resumed = train.load_run(part)[1]
     jax.tree_util.tree_map(np.testing.assert_array_equal, params, resumed)
+
+
+def test_goal_loss_shapes_the_dream_only_when_asked(trained, tiny_recording):
+    """train.goal_shapes_dream: R's loss on predicted states trains the transition too."""
+    model, params, _ = train.load_run(trained)
+    i_t, a_t, _, g_t1 = train.data.load(tiny_recording).pairs(np.arange(6))
+    g_t1 = np.arange(6) % 2 == 0  # both classes, so the loss has a gradient
+
+    def loss(p, shape):
+        f = model.step_members(p, model.tile(model.state(p, i_t)), a_t)
+        return train.member_goal_loss(model, p, f, g_t1, 2.0, shape)
+
+    for shape in (False, True):
+        grads = jax.grad(loss)(params, shape)
+        norm = lambda tree: float(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(tree)))
+        assert norm(grads["reward"]) > 0
+        assert (norm(grads["transition"]) > 0) == shape and (norm(grads["encoder"]) > 0) == shape

@@ -63,6 +63,7 @@ class TrainConfig:
     goal_pos_weight: float = 0.0  # 0: (1 - p) / p from the training goal fraction
     val_fraction: float = 0.1
     rollout_steps: int = 1  # k > 1: also train f and R on k-step open-loop predictions (beyond the paper)
+    goal_shapes_dream: bool = False  # True: R's loss on predicted states also trains f and Enc (beyond the paper)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,13 +92,14 @@ def _weighted_bce(logit, label, pos_weight):
     return jnp.mean(pos_weight * label * jax.nn.softplus(-logit) + (1 - label) * jax.nn.softplus(logit))
 
 
-def rollout_terms(model: DreamingModel, params, f, batch, pos_weight):
+def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: bool = False):
     """Multi-step terms (``train.rollout_steps`` k > 1, beyond the paper's one-step
     Eq. 3): from the first predictions f (K, B, *state) (one per ensemble member),
     keep stepping open loop with a_t+1..t+k-1 and add, for each predicted state, its
     L2 distance to Enc(I_t+j) (held fixed) and the goal loss of R on it (labels
     goal_t+j), so that dreams stay on the encoder's states and R recognises goals in
-    dreamed states. Means over the k-1 steps and the members."""
+    dreamed states. Means over the k-1 steps and the members. ``shape``: see
+    :func:`member_goal_loss`."""
     a_more, i_more, g_more = batch[4:]
     b, k1 = a_more.shape[:2]
     x = i_more.reshape(b * k1, *i_more.shape[2:]).astype(jnp.float32) / 255.0
@@ -106,7 +108,7 @@ def rollout_terms(model: DreamingModel, params, f, batch, pos_weight):
     def step(f, inp):
         a, target, label = inp
         f = model.step_members(params, f, a)
-        return f, (member_state_loss(f, target), member_goal_loss(model, params, f, label, pos_weight))
+        return f, (member_state_loss(f, target), member_goal_loss(model, params, f, label, pos_weight, shape))
 
     _, (state, goal) = jax.lax.scan(step, f, (jnp.swapaxes(a_more, 0, 1), jnp.swapaxes(targets, 0, 1),
                                               jnp.swapaxes(g_more, 0, 1)))
@@ -118,9 +120,12 @@ def member_state_loss(f, target):
     return jnp.mean(jax.vmap(_sse, in_axes=(0, None))(f, target))
 
 
-def member_goal_loss(model: DreamingModel, params, f, label, pos_weight):
-    """R's loss on every member's (fixed) prediction f (K, B, *state), averaged."""
-    logits = jax.vmap(lambda x: model.goal_logit(params, x))(jax.lax.stop_gradient(f))
+def member_goal_loss(model: DreamingModel, params, f, label, pos_weight, shape: bool = False):
+    """R's loss on every member's prediction f (K, B, *state), averaged. The
+    predictions are held fixed unless ``shape`` (``train.goal_shapes_dream``): then
+    the loss also trains the transition and the encoder to keep in the dream what
+    tells goals apart, as reward heads shape the latent in PlaNet and Dreamer."""
+    logits = jax.vmap(lambda x: model.goal_logit(params, x))(f if shape else jax.lax.stop_gradient(f))
     return jnp.mean(jax.vmap(_weighted_bce, in_axes=(0, None, None))(logits, label, pos_weight))
 
 
@@ -138,11 +143,12 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         fk = model.step_members(params, model.tile(sg(mu)), a_t)
         state = member_state_loss(fk, sg(mu1))
         goal = _weighted_bce(model.goal_logit(params, mu1), g_t1, pos_weight) + \
-            member_goal_loss(model, params, fk, g_t1, pos_weight)
+            member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream)
         loss = goal + tc.future_weight * state
         named = {"state": state, "goal": goal}
         if len(batch) > 4:
-            named["rollout_state"], named["rollout_goal"] = rollout_terms(model, params, fk, batch, pos_weight)
+            named["rollout_state"], named["rollout_goal"] = rollout_terms(
+                model, params, fk, batch, pos_weight, tc.goal_shapes_dream)
             loss = loss + tc.future_weight * named["rollout_state"] + named["rollout_goal"]
         return loss, {"loss": loss, **named}
     s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
@@ -163,11 +169,12 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=tuple(range(1, mu.ndim))))  # Eq. (1)
     state = member_state_loss(fk, mu1)
     goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
-        member_goal_loss(model, params, fk, g_t1, pos_weight)
+        member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream)
     loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + goal
     named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
     if len(batch) > 4:
-        named["rollout_state"], named["rollout_goal"] = rollout_terms(model, params, fk, batch, pos_weight)
+        named["rollout_state"], named["rollout_goal"] = rollout_terms(
+            model, params, fk, batch, pos_weight, tc.goal_shapes_dream)
         loss = loss + tc.future_weight * named["rollout_state"] + named["rollout_goal"]
     return loss, {"loss": loss, **named}
 
