@@ -62,7 +62,7 @@ def test_resume_equals_an_uninterrupted_run(trained, tiny_recording, tmp_path, i
         train.train(run, tiny_cfg(tiny_recording, "train.epochs=2", "train.lr=0.5"), resume=True, progress=False)
 
 
-def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(trained, tmp_path, monkeypatch):
+def test_nan_or_diverged_loss_stops_and_keeps_the_last_good_checkpoint(trained, tmp_path, monkeypatch):
     run = str(tmp_path / "nan")
     shutil.copytree(trained, run)
     cfg = train.C.from_dict(train.DreamConfig, json.load(open(os.path.join(run, "config.json")))["config"])
@@ -83,6 +83,16 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(trained, tmp_path, mo
     assert json.load(open(os.path.join(run, "state.json")))["epoch"] == 2
     good = final_params(run)  # still loads
     assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(good))
+
+    def diverged(*args, **kw):  # finite, but far beyond anything the first epoch saw
+        loss, m = real(*args, **kw)
+        return loss * 1e5, {**m, "loss": loss * 1e5}
+
+    monkeypatch.setattr(train, "joint_loss", diverged)
+    with pytest.raises(train.TrainingError, match=r"at epoch 3, step 1, over 1000 x the first epoch's mean .*"
+                                                  r"diverged.*last good checkpoint \(epoch 2\)"):
+        train.train(run, cfg, resume=True, progress=False)
+    assert json.load(open(os.path.join(run, "state.json")))["epoch"] == 2
 
 
 def test_bad_checkpoints_are_clear_errors(trained, tiny_recording, tmp_path):

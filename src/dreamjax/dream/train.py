@@ -74,6 +74,7 @@ class DreamConfig:
     data: str = ""
 
 
+DIVERGED = 1000.0  # a step loss this many times the first epoch's mean stops the run, as a NaN does
 INIT_STREAM = 2**31 - 1  # fold_in index of the initialisation key; epochs use 0, 1, ...
 
 
@@ -427,12 +428,15 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
             k = jax.random.fold_in(jax.random.fold_in(key, epoch), step)
             params_new, opt_state_new, m = train_step(params, opt_state, k, batch, pos_weight, target)
             m = {name: float(v) for name, v in m.items()}
-            if not math.isfinite(m["loss"]):
+            first = history[0]["train"]["loss"] if history else math.inf
+            if not math.isfinite(m["loss"]) or m["loss"] > DIVERGED * abs(first):
                 bar.close()
                 last = f"epoch {history[-1]['epoch']}" if history else "none yet"
+                why = "" if not math.isfinite(m["loss"]) else \
+                    f", over {DIVERGED:g} x the first epoch's mean {first:.4g}: the run diverged"
                 raise TrainingError(
-                    f"loss became {m['loss']} at epoch {epoch + 1}, step {step + 1}; stopped. The last good "
-                    f"checkpoint ({last}) is kept in {run}; try a lower train.lr")
+                    f"loss became {m['loss']:.4g} at epoch {epoch + 1}, step {step + 1}{why}; stopped. The last "
+                    f"good checkpoint ({last}) is kept in {run}; try a lower train.lr")
             params, opt_state = params_new, opt_state_new
             ms.append(m)
             n_pairs += len(batch[1])
