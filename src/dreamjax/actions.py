@@ -13,6 +13,7 @@ import numpy as np
 NAMES = ("d_alpha_deg", "d_v_cm", "d_omega_deg")
 LOW = np.array([-30.0, 0.0, -30.0], dtype=np.float32)
 HIGH = np.array([30.0, 20.0, 30.0], dtype=np.float32)
+FORWARD = np.array([0.0, HIGH[1], 0.0], dtype=np.float32)  # full speed ahead, no turning
 # Slack for float round-off when reading actions back from files.
 TOLERANCE = 1e-4
 

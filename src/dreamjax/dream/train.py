@@ -422,13 +422,13 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
 
     for epoch in range(start, cfg.train.epochs):
         t0, ms, n_pairs = time.perf_counter(), [], 0
+        first = history[0]["train"]["loss"] if history else math.inf  # the divergence guard's yardstick
         bar = tqdm(_batches(train_rec, cfg, epoch, drop_last=True), total=steps_per_epoch, disable=not progress,
                    desc=f"epoch {epoch + 1}/{cfg.train.epochs}", unit="batch", dynamic_ncols=True)
         for step, (target, batch) in enumerate(bar):
             k = jax.random.fold_in(jax.random.fold_in(key, epoch), step)
             params_new, opt_state_new, m = train_step(params, opt_state, k, batch, pos_weight, target)
             m = {name: float(v) for name, v in m.items()}
-            first = history[0]["train"]["loss"] if history else math.inf
             if not math.isfinite(m["loss"]) or m["loss"] > DIVERGED * abs(first):
                 bar.close()
                 last = f"epoch {history[-1]['epoch']}" if history else "none yet"

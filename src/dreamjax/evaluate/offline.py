@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dreamjax import actions as A
 from dreamjax import data
 from dreamjax.dream import rollout as R
 from dreamjax.errors import StageError
@@ -101,14 +102,13 @@ def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, tr
 
 def oracle_actions(rec: data.Recording, frames, horizon: int = common.HORIZON) -> np.ndarray:
     """The plan that solves approach on the known geometry, (N, T, 3): first turn in
-    place toward the target (d_alpha, then d_omega, each within +-30 degrees), then
-    drive 20 cm straight every step."""
-    plans = np.zeros((len(frames), horizon, 3), np.float32)
-    plans[:, 1:, 1] = 20.0
+    place toward the target (d_alpha, then d_omega, each within its bounds), then
+    drive straight at full speed (``actions.FORWARD``) every step."""
+    plans = np.tile(A.FORWARD, (len(frames), horizon, 1))
     for n, f in enumerate(frames):
         b = np.degrees(office.bearing(rec.poses[f], rec.target_xy[f]))
-        plans[n, 0, 0] = np.clip(b, -30.0, 30.0)
-        plans[n, 0, 2] = np.clip(b - plans[n, 0, 0], -30.0, 30.0)
+        alpha = np.clip(b, A.LOW[0], A.HIGH[0])
+        plans[n, 0] = (alpha, 0.0, np.clip(b - alpha, A.LOW[2], A.HIGH[2]))
     return plans
 
 
@@ -123,8 +123,7 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
     frames = start_frames(rec)
     radii = target_radii(rec)
     s0 = model.state(mparams, jnp.asarray(rec.images[frames]))
-    constant = np.zeros((len(frames), horizon, 3), np.float32)
-    constant[:, :, 1] = 20.0
+    constant = np.tile(A.FORWARD, (len(frames), horizon, 1))
     out = {"starts": int(len(frames))}
     for name, plans in (("constant", constant), ("oracle", oracle_actions(rec, frames, horizon))):
         d = R.rollout(model, mparams, None, None, make_key(0), s0, actions=jnp.asarray(plans))

@@ -49,8 +49,8 @@ def jax_decider(model, mparams, policy, pparams, seed: int = 0, precision: str =
     _check_precision(precision)
     wide = precision == "float64"
     with jax.enable_x64(wide):
-        cast = (lambda t: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), t)) if wide else (lambda t: t)
-        mparams, pparams = cast(mparams), cast(pparams)
+        if wide:
+            mparams, pparams = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), (mparams, pparams))
         base = make_key(seed)
 
     @jax.jit

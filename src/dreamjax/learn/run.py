@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from dreamjax import actions as A
 from dreamjax import config as C
 from dreamjax import data, draw
 from dreamjax.dream import rollout as R
@@ -34,7 +35,6 @@ from dreamjax.rng import make_key
 
 MAKERS = {"reinforce": reinforce.make, "actor-critic": actor_critic.make, "cmaes": cmaes.make}
 INIT_STREAM = 7_000_001
-CONSTANT_FORWARD = (0.0, 20.0, 0.0)
 
 
 class LearnError(StageError):
@@ -43,7 +43,7 @@ class LearnError(StageError):
 
 def constant_forward(_, key, s):
     """The constant-forward baseline: full speed ahead, no turning."""
-    a = jnp.broadcast_to(jnp.asarray(CONSTANT_FORWARD, jnp.float32), (s.shape[0], 3))
+    a = jnp.broadcast_to(jnp.asarray(A.FORWARD), (s.shape[0], 3))
     return a, jnp.zeros_like(a)
 
 

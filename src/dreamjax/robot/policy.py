@@ -78,8 +78,8 @@ class Policy:
         self.meta, self.path = meta, path
         self.arrays = {k: v.astype(self.dtype, copy=False) for k, v in arrays.items()}
         self.size = int(meta["input"]["size"])
-        self.low = np.asarray(meta["actions"]["low"], np.float64)
-        self.high = np.asarray(meta["actions"]["high"], np.float64)
+        self.low = np.asarray(meta["actions"]["low"], self.dtype)
+        self.high = np.asarray(meta["actions"]["high"], self.dtype)
         self.goal_threshold = float(meta["goal_threshold"])
         self.networks = meta["networks"]
 
@@ -172,8 +172,7 @@ class Policy:
         """Pre-squash u (..., 3) -> physical units: low + (tanh(u) + 1) / 2 (high - low),
         in the policy's dtype as the JAX side computes it."""
         t = self.dtype.type
-        low, high = self.low.astype(self.dtype), self.high.astype(self.dtype)
-        a = low + (np.tanh(u.astype(self.dtype)) + t(1.0)) * t(0.5) * (high - low)
+        a = self.low + (np.tanh(u.astype(self.dtype)) + t(1.0)) * t(0.5) * (self.high - self.low)
         return a.astype(np.float64)
 
     def forward(self, x, sample: bool = False, rng: np.random.Generator | None = None):
