@@ -26,6 +26,15 @@ def tiny_recording(tmp_path_factory):
     return root
 
 
+@pytest.fixture(scope="session")
+def seg_recording(tmp_path_factory):
+    """The tiny recording's settings with segmentation masks and the obstacle."""
+    root = str(tmp_path_factory.mktemp("seg") / "office")
+    cfg = collect.CollectConfig(**{**TINY.__dict__, "segmentation": True, "obstacle": True})
+    collect.collect(root, cfg, workers=1, progress=False)
+    return root
+
+
 @pytest.fixture()
 def interrupt_after_first_checkpoint(monkeypatch):
     """``arm()`` makes runs stop (KeyboardInterrupt) right after their first checkpoint

@@ -26,7 +26,7 @@ def cmd_collect(args):
 
     given = dict(episodes=args.episodes, steps=args.steps, seed=args.seed, image_size=args.image_size,
                  targets=args.targets, obstacle=args.obstacle or None, actuation_noise=args.actuation_noise,
-                 near_fraction=args.near_fraction, smooth=args.smooth, segmentation=args.segmentation or None)
+                 near_fraction=args.near_fraction, far_fraction=args.far_fraction, smooth=args.smooth, segmentation=args.segmentation or None)
     cfg = collect.CollectConfig(**{k: v for k, v in given.items() if v is not None})
     m = collect.collect(args.out, cfg, workers=args.workers, progress=not args.quiet)
     s = m["stats"]
@@ -92,8 +92,9 @@ def cmd_evaluate_model(args):
         m["plans"] = {"data": args.plans, **plans}
         for name in ("constant", "oracle"):
             r = plans[name]
+            seen = f", H on real views {r['real_view_goal_rate']:.2f}" if "real_view_goal_rate" in r else ""
             print(f"{name + ' plan':>15}: dreamed return {r['dream_return']:7.2f}, dreamed goal rate "
-                  f"{r['dream_goal_rate']:.2f}, real success {100 * r['real_success']:.0f}%")
+                  f"{r['dream_goal_rate']:.2f}{seen}, real success {100 * r['real_success']:.0f}%")
         print(f"{'oracle margin':>15}: {plans['oracle_margin']:.2f}  ({plans['starts']} starts of {args.plans}; "
               f"> 0 when the dream rewards turning to the target over driving straight)")
     if args.json:
@@ -243,6 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--actuation-noise", type=float, help="relative actuation noise (default 0: off)")
     p.add_argument("--near-fraction", type=float,
                    help="fraction of episodes that start near the target, for goal examples (default 0.8)")
+    p.add_argument("--far-fraction", type=float,
+                   help="fraction of episodes that start 0.5-3 m from the target, facing it (default 0)")
     p.add_argument("--smooth", type=float, help="correlation of successive random actions in [0, 1) (default 0)")
     p.add_argument("--segmentation", action="store_true",
                    help="also record per-pixel class masks (room/furniture/target/obstacle) for the occupancy baseline")

@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import os
 import shutil
@@ -191,3 +192,47 @@ def test_goal_loss_shapes_the_dream_only_when_asked(trained, tiny_recording):
         norm = lambda tree: float(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(tree)))
         assert norm(grads["reward"]) > 0
         assert (norm(grads["transition"]) > 0) == shape and (norm(grads["encoder"]) > 0) == shape
+
+
+def test_target_weight_counts_target_pixels_more(seg_recording, tmp_path):
+    """train.target_weight: a fourth image channel marks the target's pixels (from the
+    segmentation masks); they weigh 1 + w in both reconstruction terms, and the
+    encoder still sees RGB only."""
+    plain = train.data.load(seg_recording)
+    rec = train.with_target_mask(plain)
+    target = plain.segmentation == plain.manifest["segmentation_classes"].index("target")
+    assert rec.images.shape == plain.images.shape[:3] + (4,) and target.any() and not target.all()
+    np.testing.assert_array_equal(rec.images[..., :3], plain.images)
+    x, w = train.split_mask(rec.images, 3.0)
+    np.testing.assert_array_equal(w[..., 0], 1.0 + 3.0 * target)
+    np.testing.assert_allclose(x, plain.images / 255.0, atol=1e-7)
+    assert np.all(train.split_mask(plain.images, 3.0)[1] == 1.0)
+
+    run = str(tmp_path / "tw")
+    train.train(run, tiny_cfg(seg_recording, "train.epochs=1", "train.target_weight=5"), progress=False)
+    model, params, cfg = train.load_run(run)
+    assert cfg.train.target_weight == 5.0
+    frames = np.flatnonzero(target.any(axis=(1, 2))[rec.pair_frame])[:4]  # pairs whose I_t shows the target
+    batch = rec.pairs(frames)
+
+    def recon(w):
+        tc = dataclasses.replace(cfg.train, target_weight=w)
+        named = train.joint_loss(model, tc, params, make_key(1), batch, 1.0)[1]
+        return float(named["recon"]), float(named["future_recon"])
+
+    r0, r1, r2 = recon(0.0), recon(1.0), recon(2.0)
+    for j in range(2):  # linear in w, with a positive target share
+        assert r1[j] > r0[j]
+        np.testing.assert_allclose(r2[j] - r0[j], 2 * (r1[j] - r0[j]), rtol=1e-3)
+    assert recon(0.0) == r0  # and the same key gives the same loss
+
+
+def test_target_weight_needs_masks_and_a_decoder(tiny_recording, seg_recording, tmp_path):
+    with pytest.raises(train.TrainingError, match=r"needs segmentation masks; record with `collect --segmentation`"):
+        train.train(str(tmp_path / "a"), tiny_cfg(tiny_recording, "train.target_weight=5"), progress=False)
+    with pytest.raises(train.TrainingError, match="model.variant=standard_reward has none"):
+        train.train(str(tmp_path / "b"), tiny_cfg(seg_recording, "train.target_weight=5",
+                                                  "model.variant=standard_reward"), progress=False)
+    with pytest.raises(train.TrainingError, match="must be >= 0"):
+        train.train(str(tmp_path / "c"), tiny_cfg(seg_recording, "train.target_weight=-1"), progress=False)
+    assert not os.path.exists(tmp_path / "a" / "state.json")

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -103,4 +104,20 @@ def test_plan_check_compares_the_dreamed_plans(constant, eval_recording):
     for name in ("constant", "oracle"):
         assert 0.0 <= out[name]["real_success"] <= 1.0 and 0.0 <= out[name]["dream_goal_rate"] <= 1.0
         assert -30.0 <= out[name]["dream_return"] <= 100.0
+        assert 0.0 <= out[name]["real_view_goal_rate"] <= 1.0
     assert out == offline.plan_check(model, mparams, rec)
+
+
+def test_plan_check_applies_h_to_the_real_views(constant, eval_recording):
+    """real_view_goal_rate is H on Enc of the rendered views: an H forced on or off
+    gives 1 or 0 for both plans; a recording from elsewhere has no views to render."""
+    _, model, mparams, _, _ = constant
+    rec = data.load(eval_recording)
+    last = sorted(mparams["reward"])[-1]
+    for bias, rate in ((1e4, 1.0), (-1e4, 0.0)):
+        forced = {**mparams, "reward": {**mparams["reward"], last: {
+            **mparams["reward"][last], "bias": mparams["reward"][last]["bias"] + bias}}}
+        out = offline.plan_check(model, forced, rec)
+        assert out["constant"]["real_view_goal_rate"] == rate and out["oracle"]["real_view_goal_rate"] == rate
+    elsewhere = dataclasses.replace(rec, manifest={**rec.manifest, "source": "import"})
+    assert "real_view_goal_rate" not in offline.plan_check(model, mparams, elsewhere)["oracle"]

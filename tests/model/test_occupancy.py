@@ -4,16 +4,7 @@ import pytest
 from dreamjax import data
 from dreamjax.dream import metrics, train
 from dreamjax.model.dreaming import occupancy_images
-from dreamjax.world import collect
-from tests.conftest import TINY, tiny_train_cfg
-
-
-@pytest.fixture(scope="module")
-def seg_recording(tmp_path_factory):
-    root = str(tmp_path_factory.mktemp("seg") / "office")
-    cfg = collect.CollectConfig(**{**TINY.__dict__, "segmentation": True, "obstacle": True})
-    collect.collect(root, cfg, workers=1, progress=False)
-    return root
+from tests.conftest import tiny_train_cfg
 
 
 def test_segmentation_is_recorded_and_validated(seg_recording, tmp_path):

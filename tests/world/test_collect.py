@@ -93,3 +93,16 @@ def test_random_actions_uniform_within_bounds_and_smooth_option():
     assert (s >= A.LOW).all() and (s <= A.HIGH).all()
     lag1 = [np.corrcoef(x[:-1, c], x[1:, c])[0, 1] for x in (a, s) for c in range(3)]
     assert max(abs(v) for v in lag1[:3]) < 0.06 and min(lag1[3:]) > 0.8
+
+
+def test_start_fractions_are_checked_and_far_starts_are_recorded():
+    with pytest.raises(ValueError, match="near_fraction and far_fraction"):
+        collect.CollectConfig(near_fraction=0.6, far_fraction=0.5)
+    with pytest.raises(ValueError, match="far_fraction"):
+        collect.CollectConfig(far_fraction=-0.1)
+    cfg = collect.CollectConfig(episodes=1, steps=1, image_size=32, near_fraction=0.0, far_fraction=1.0)
+    with collect._make_world(cfg) as w:
+        ep = collect.record_episode(w, cfg, 0)
+    from dreamjax.world import office
+    gap = office.goal_gap(ep["poses"][0], ep["target_xy"], w.target_radius)
+    assert office.FAR_GAP[0] <= gap <= office.FAR_GAP[1] + 0.011

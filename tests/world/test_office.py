@@ -159,3 +159,14 @@ def test_the_unseen_targets_load_and_render():
         for t in range(len(office.UNSEEN_TARGETS)):
             obs = w.reset(np.random.default_rng(t), target_id=t)
             assert obs.image.shape == (16, 16, 3) and w.target_radius > 0.05
+
+
+@pytest.mark.parametrize("gap", [office.NEAR_GAP, office.FAR_GAP])
+def test_near_and_far_starts_face_the_target_at_their_gap(gap):
+    with OfficeWorld(64, segmentation=True) as w:
+        for seed in range(8):
+            obs = w.reset(np.random.default_rng(seed), gap=gap)
+            g = office.goal_gap(obs.pose, obs.target_xy, w.target_radius)
+            assert gap[0] <= g <= gap[1] + 0.011
+            assert abs(office.bearing(obs.pose, obs.target_xy)) <= office.FACING_JITTER + 1e-6
+            assert (obs.classes == office.CLASSES.index("target")).any(), f"target not in view, seed {seed}"

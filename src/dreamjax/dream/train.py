@@ -64,6 +64,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     rollout_steps: int = 1  # k > 1: also train f and R on k-step open-loop predictions (beyond the paper)
     goal_shapes_dream: bool = False  # True: R's loss on predicted states also trains f and Enc (beyond the paper)
+    target_weight: float = 0.0  # w > 0: target pixels count 1 + w times in the reconstructions (beyond the paper)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,9 +84,19 @@ class TrainingError(StageError):
 
 
 # -- the pure core ------------------------------------------------------------------
-def _sse(x, y):
-    """Sum of squared errors over all but the batch axis, (B,)."""
-    return jnp.sum((x - y) ** 2, axis=tuple(range(1, x.ndim)))
+def _sse(x, y, w=1.0):
+    """Sum of (pixel-weighted, w broadcasting to x) squared errors over all but the batch axis, (B,)."""
+    return jnp.sum(w * (x - y) ** 2, axis=tuple(range(1, x.ndim)))
+
+
+def split_mask(images, target_weight: float):
+    """uint8 images (..., S, S, 3 or 4) -> (float RGB in [0, 1], pixel weights (..., S, S, 1)).
+    A fourth channel (from :func:`with_target_mask`) marks target pixels, which weigh
+    1 + ``target_weight``; without it every weight is 1."""
+    x = images[..., :3].astype(jnp.float32) / 255.0
+    if images.shape[-1] == 3:
+        return x, jnp.ones(x.shape[:-1] + (1,), jnp.float32)
+    return x, 1.0 + target_weight * (images[..., 3:] > 0).astype(jnp.float32)
 
 
 def _weighted_bce(logit, label, pos_weight):
@@ -103,7 +114,7 @@ def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: boo
     :func:`member_goal_loss`."""
     a_more, i_more, g_more = batch[4:]
     b, k1 = a_more.shape[:2]
-    x = i_more.reshape(b * k1, *i_more.shape[2:]).astype(jnp.float32) / 255.0
+    x, _ = split_mask(i_more.reshape(b * k1, *i_more.shape[2:]), 0.0)
     targets = jax.lax.stop_gradient(model.state(params, x)).reshape(b, k1, *f.shape[2:])
 
     def step(f, inp):
@@ -134,7 +145,7 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     """Eq. (4) plus the goal detector's loss. ``batch`` = (I_t, a_t, I_t+1, goal_t+1)
     with uint8 images (B, S, S, 3). Returns (loss, named losses)."""
     i_t, a_t, i_t1, g_t1 = batch[:4]
-    x_t, x_t1 = i_t.astype(jnp.float32) / 255.0, i_t1.astype(jnp.float32) / 255.0
+    (x_t, w_t), (x_t1, w_t1) = split_mask(i_t, tc.target_weight), split_mask(i_t1, tc.target_weight)
     sg = jax.lax.stop_gradient
     mu, log_var = model.encode(params, x_t)
     mu1 = model.state(params, x_t1)
@@ -165,8 +176,8 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         both = out.reshape(g, 2, b // g, *out.shape[2:]).swapaxes(0, 1).reshape(2 * b, *out.shape[2:])
     else:
         both = model.decode(params, jnp.concatenate([s, f]), target)  # one decoder pass for both
-    recon = jnp.mean(_sse(both[:b], x_t))
-    future_recon = jnp.mean(_sse(both[b:], x_t1))
+    recon = jnp.mean(_sse(both[:b], x_t, w_t))
+    future_recon = jnp.mean(_sse(both[b:], x_t1, w_t1))
     kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=tuple(range(1, mu.ndim))))  # Eq. (1)
     state = member_state_loss(fk, mu1)
     goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
@@ -350,6 +361,11 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     size = rec.image_size
     if cfg.train.rollout_steps < 1:
         raise TrainingError(f"train.rollout_steps must be >= 1, got {cfg.train.rollout_steps}")
+    if cfg.train.target_weight < 0:
+        raise TrainingError(f"train.target_weight must be >= 0, got {cfg.train.target_weight}")
+    if cfg.train.target_weight and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
+        raise TrainingError(f"train.target_weight weighs reconstructions; model.variant={cfg.model.variant} "
+                            f"has none it applies to")
     if cfg.train.rollout_steps > 1 and cfg.model.variant == "e2c":
         raise TrainingError("train.rollout_steps > 1 is not implemented for the e2c variant (its loss is E2C's bound)")
     if size[0] != size[1]:
@@ -376,10 +392,26 @@ def model_inputs(rec: data.Recording, model_cfg: ModelConfig) -> data.Recording:
     occupancy images built from the recorded segmentation masks."""
     if model_cfg.variant != "occupancy":
         return rec
+    return dataclasses.replace(rec, images=occupancy_images(_segmentation(rec, "the occupancy model")))
+
+
+def with_target_mask(rec: data.Recording) -> data.Recording:
+    """The recording with a fourth image channel, 255 on the target's pixels (from
+    its segmentation masks), for ``train.target_weight``: targets a few metres off
+    cover a few dozen of the 4,096 pixels, so the summed squared error of Eq. (1)
+    lets them vanish from the state."""
+    classes = _segmentation(rec, "train.target_weight")
+    names = rec.manifest.get("segmentation_classes", [])
+    if "target" not in names:
+        raise TrainingError(f"{rec.root}: manifest segmentation_classes {names} has no 'target' class")
+    mask = (classes == names.index("target")) * np.uint8(255)
+    return dataclasses.replace(rec, images=np.concatenate([rec.images, mask[..., None]], axis=-1))
+
+
+def _segmentation(rec: data.Recording, who: str) -> np.ndarray:
     if rec.segmentation is None:
-        raise TrainingError(f"{rec.root}: the occupancy model needs segmentation masks; record with "
-                            f"`collect --segmentation`")
-    return dataclasses.replace(rec, images=occupancy_images(rec.segmentation))
+        raise TrainingError(f"{rec.root}: {who} needs segmentation masks; record with `collect --segmentation`")
+    return rec.segmentation
 
 
 def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = True) -> dict:
@@ -389,6 +421,8 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
     if os.path.exists(state_path) and not resume:
         raise TrainingError(f"{run} already holds a run; pass --resume to continue it, or choose another --out")
     rec = model_inputs(data.load(cfg.data), cfg.model)
+    if cfg.train.target_weight:
+        rec = with_target_mask(rec)
     train_rec, val_rec = rec.split(cfg.train.val_fraction, seed=cfg.seed)
     if train_rec.num_pairs < cfg.train.batch:
         raise TrainingError(f"{cfg.data}: {train_rec.num_pairs} training pairs is fewer than train.batch="

@@ -119,12 +119,19 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
     return, its dreamed goal rate and its real success by dead reckoning, stopping
     where the dream's H fires. Real success of the oracle is near 1 on any model; a
     dream that policies can learn from must also give it the higher return
-    (``oracle_margin`` > 0, in reward units)."""
+    (``oracle_margin`` > 0, in reward units).
+
+    For the office's own recordings each plan also gets ``real_view_goal_rate``: how
+    often H fires on Enc of the frames the world renders along the unstopped plan,
+    i.e. what the dream would say with a perfect transition. High for the oracle
+    there but not in the dream: the transition loses the way; low in both: the
+    state or R does not see the goal."""
     frames = start_frames(rec)
     radii = target_radii(rec)
     s0 = model.state(mparams, jnp.asarray(rec.images[frames]))
     constant = np.tile(A.FORWARD, (len(frames), horizon, 1))
     out = {"starts": int(len(frames))}
+    world = office_world(rec)
     for name, plans in (("constant", constant), ("oracle", oracle_actions(rec, frames, horizon))):
         d = R.rollout(model, mparams, None, None, make_key(0), s0, actions=jnp.asarray(plans))
         mask = np.asarray(d.mask)
@@ -133,8 +140,37 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
         out[name] = {"dream_return": float(d.returns.mean()),
                      "dream_goal_rate": float(np.mean((np.asarray(d.goal[:, 1:]) > R.GOAL_THRESHOLD).any(axis=1))),
                      "real_success": float(np.mean(success))}
+        if world is not None:
+            h = jax.jit(lambda x: model.goal_prob(mparams, model.state(mparams, x)))
+            fired = []
+            for n, f in enumerate(frames):
+                poses = dead_reckon("approach", rec.poses[f], plans[n], np.ones(horizon), rec.target_xy[f],
+                                    radii[rec.target_id[f]])["poses"][1:]
+                views = render_views(world, rec.target_id[f], rec.target_xy[f], poses)
+                fired.append(bool((np.asarray(h(jnp.asarray(views))) > R.GOAL_THRESHOLD).any()))
+            out[name]["real_view_goal_rate"] = float(np.mean(fired))
+    if world is not None:
+        world.close()
     out["oracle_margin"] = out["oracle"]["dream_return"] - out["constant"]["dream_return"]
     return out
+
+
+def office_world(rec: data.Recording):
+    """A world that renders what the robot would see in ``rec``'s room: for the office's
+    own recordings without the pipe (whose place a recording does not give), else None."""
+    if rec.manifest.get("source") == "pybullet-office" and not rec.manifest.get("settings", {}).get("obstacle"):
+        return office.OfficeWorld(image_size=rec.image_size[0], targets=rec.manifest["target_names"])
+    return None
+
+
+def render_views(world, target_id, target_xy, poses) -> np.ndarray:
+    """uint8 (N, S, S, 3): the robot's views at ``poses`` (N, 3), the target placed."""
+    world._place_target(int(target_id), target_xy)
+    views = []
+    for pose in poses:
+        world.pose = np.asarray(pose, np.float64)
+        views.append(world.render())
+    return np.stack(views)
 
 
 def dream_vs_real(model, mparams, rec: data.Recording, result: dict, kept: dict, steps: int = 10) -> np.ndarray:
@@ -144,9 +180,7 @@ def dream_vs_real(model, mparams, rec: data.Recording, result: dict, kept: dict,
     on, each labelled with H(s). Where the rows part, the dream has left reality."""
     from dreamjax import draw
 
-    world = None
-    if rec.manifest.get("source") == "pybullet-office" and not rec.manifest.get("settings", {}).get("obstacle"):
-        world = office.OfficeWorld(image_size=rec.image_size[0], targets=rec.manifest["target_names"])
+    world = office_world(rec)
     decode = jax.jit(lambda s: model.decode(mparams, s, 0 if model.cfg.variant == "tsd" else None))
     rows = []
     try:
@@ -154,13 +188,9 @@ def dream_vs_real(model, mparams, rec: data.Recording, result: dict, kept: dict,
             n = min(r["steps"], steps - 1) + 1
             labels = [f"H {x:.2f}" for x in goal[:n]]
             if world is not None:
-                world._place_target(r["target_id"], r["target_xy"])
-                real = []
-                for pose in r["poses"][:n]:
-                    world.pose = np.asarray(pose, np.float64)
-                    real.append(world.render())
+                real = render_views(world, r["target_id"], r["target_xy"], r["poses"][:n])
                 gaps = [office.goal_gap(p, r["target_xy"], r["target_radius_m"]) for p in r["poses"][:n]]
-                rows.append(draw.frame_strip(np.stack(real), labels=[f"gap {g:.2f}" for g in gaps]))
+                rows.append(draw.frame_strip(real, labels=[f"gap {g:.2f}" for g in gaps]))
             else:
                 rows.append(draw.frame_strip(rec.images[r["frame"]][None], labels=["start"]))
             if model.decoder is not None:

@@ -8,7 +8,10 @@ uninterrupted run writes. Each episode file is written atomically; the manifest 
 
 Random walks rarely reach a target, yet the goal detector needs positive frames, so
 a fraction ``near_fraction`` of episodes starts within a metre of the target,
-roughly facing it (the manifest reports the resulting goal fraction).
+roughly facing it (the manifest reports the resulting goal fraction). Random turns
+also lose sight of a distant target within a step or two, so a further fraction
+``far_fraction`` starts 0.5-3 m from the target, facing it: the frames from which a
+state must learn where a far target lies.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ class CollectConfig:
     obstacle: bool = False
     actuation_noise: float = 0.0
     near_fraction: float = 0.8
+    far_fraction: float = 0.0  # episodes that start 0.5-3 m from the target, facing it
     smooth: float = 0.0  # AR(1) correlation of successive random actions, in [0, 1)
     segmentation: bool = False  # also record class masks (occupancy baseline, Table VIII)
 
@@ -48,8 +52,10 @@ class CollectConfig:
             raise ValueError(f"episodes and steps must be >= 1, got {self.episodes} and {self.steps}")
         if not 0.0 <= self.smooth < 1.0:
             raise ValueError(f"smooth must be in [0, 1), got {self.smooth}")
-        if not 0.0 <= self.near_fraction <= 1.0:
-            raise ValueError(f"near_fraction must be in [0, 1], got {self.near_fraction}")
+        if not (0.0 <= self.near_fraction <= 1.0 and 0.0 <= self.far_fraction <= 1.0
+                and self.near_fraction + self.far_fraction <= 1.0):
+            raise ValueError(f"near_fraction and far_fraction must be in [0, 1] with a sum of at most 1, "
+                             f"got {self.near_fraction} and {self.far_fraction}")
 
     def content_settings(self) -> dict:
         d = dataclasses.asdict(self)
@@ -80,8 +86,10 @@ def random_actions(rng: np.random.Generator, steps: int, smooth: float = 0.0) ->
 def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int) -> dict:
     """Record episode ``index``: a reset then ``cfg.steps`` random actions."""
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, index]))
-    near = bool(rng.uniform() < cfg.near_fraction)
-    obs = world.reset(rng, near=near)
+    u = rng.uniform()
+    gap = (office.NEAR_GAP if u < cfg.near_fraction
+           else office.FAR_GAP if u < cfg.near_fraction + cfg.far_fraction else None)
+    obs = world.reset(rng, gap=gap)
     acts = random_actions(rng, cfg.steps, cfg.smooth)
     images, poses, goal, classes = [obs.image], [obs.pose], [obs.goal], [obs.classes]
     for a in acts:

@@ -43,7 +43,9 @@ GOAL_HALF_ANGLE_DEG = 30.0  # ... and the target within the camera's half field 
 SUBSTEP = 0.01  # m
 PIPE_RADIUS, PIPE_HEIGHT = 0.06, 1.2
 QUAD_CELL = 0.5  # m, largest cell of the floor, wall and ceiling meshes
-NEAR_GAP_MAX = 0.5  # m, near starts: robot edge within this of the target edge
+NEAR_GAP = (0.0, 0.5)  # m, near starts: robot edge this far from the target edge
+FAR_GAP = (0.5, 3.0)  # m, far starts: the same, farther, still facing the target
+FACING_JITTER = 0.35  # rad, heading of near and far starts about the target's bearing
 
 # Seven seen targets (pybullet_data paths) and a few never recorded by default.
 TARGETS = {
@@ -402,6 +404,18 @@ class OfficeWorld:
                 return True
         return False
 
+    def _in_sight(self, x: float, y: float, th: float) -> bool:
+        """Does the ray from the camera at pose (x, y, th) to the target's centre reach
+        the target (or the obstacle pipe, which stands in the way on purpose)? The ray
+        starts just outside the robot's own body, which it would otherwise graze."""
+        body = self.target_bodies[self.target_id]
+        lo, hi = self._call(p.getAABB, body)
+        goal = np.array([(a + b) / 2 for a, b in zip(lo, hi)])
+        eye = np.array([x + CAMERA_FORWARD * math.cos(th), y + CAMERA_FORWARD * math.sin(th), CAMERA_HEIGHT])
+        clear = (ROBOT_RADIUS - CAMERA_FORWARD + 0.02) / max(np.hypot(*(goal - eye)[:2]), 1e-6)
+        hit = self._call(p.rayTest, tuple(eye + min(clear, 1.0) * (goal - eye)), tuple(goal))[0][0]
+        return hit in (body, self.pipe)
+
     def _free_for_object(self, body, margin: float) -> bool:
         others = self.obstacles + ([self.pipe] if self.pipe is not None and body != self.pipe else [])
         return not any(self._call(p.getClosestPoints, body, o, margin) for o in others if o != body)
@@ -432,10 +446,15 @@ class OfficeWorld:
             moved=moved,
         )
 
-    def reset(self, rng: np.random.Generator, target_id: int | None = None, near: bool = False) -> Observation:
+    def reset(self, rng: np.random.Generator, target_id: int | None = None,
+              gap: tuple[float, float] | None = None) -> Observation:
         """Start an episode: random target (or ``target_id``) at a random free spot, the
-        robot at a random free pose; with ``near`` the robot starts 0-NEAR_GAP_MAX m from the
-        target's edge, roughly facing it. All randomness comes from ``rng``."""
+        robot at a random free pose; with ``gap = (lo, hi)`` (e.g. NEAR_GAP, FAR_GAP) the
+        robot's edge starts lo-hi m from the target's edge, roughly facing it (heading
+        within FACING_JITTER of the target's bearing); a start farther than NEAR_GAP also
+        needs nothing between camera and target but the pipe (nearer ones practically
+        always see it, and keep the draws of recordings made before far starts existed).
+        All randomness comes from ``rng``."""
         if target_id is None:
             target_id = int(rng.integers(len(self.target_bodies)))
         if not 0 <= target_id < len(self.target_bodies):
@@ -449,18 +468,18 @@ class OfficeWorld:
         else:
             raise RuntimeError("could not place the target in free space")
         for _ in range(1000):
-            if near:
-                gap = rng.uniform(0.0, NEAR_GAP_MAX)
+            if gap is not None:
+                g = rng.uniform(*gap)
                 ang = rng.uniform(-math.pi, math.pi)
-                r = ROBOT_RADIUS + self.target_radius + gap + 0.01
+                r = ROBOT_RADIUS + self.target_radius + g + 0.01
                 x, y = xy[0] + r * math.cos(ang), xy[1] + r * math.sin(ang)
-                th = ang + math.pi + rng.uniform(-0.35, 0.35)
+                th = ang + math.pi + rng.uniform(-FACING_JITTER, FACING_JITTER)
             else:
                 x, y = rng.uniform((0.3, 0.3), (ROOM_W - 0.3, ROOM_D - 0.3))
                 th = rng.uniform(-math.pi, math.pi)
             if self.pipe is not None:
                 self._place_pipe(x, y, xy, rng)
-            if not self.blocked(x, y):
+            if not self.blocked(x, y) and (gap is None or gap[1] <= NEAR_GAP[1] or self._in_sight(x, y, th)):
                 break
         else:
             raise RuntimeError("could not place the robot in free space")
