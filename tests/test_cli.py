@@ -69,9 +69,12 @@ def test_evaluate_model_and_dream_on_a_trained_run(tiny_run, tmp_path, capsys):
 def test_evaluate_model_compares_the_dreamed_plans(tiny_run, eval_recording, tmp_path, capsys):
     out = str(tmp_path / "m.json")
     assert main(["evaluate-model", "--model", tiny_run, "--plans", eval_recording, "--json", out]) == 0
-    assert "oracle margin" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "oracle margin" in printed and "bearing probe: R^2" in printed
     plans = json.load(open(out))["plans"]
     assert plans["data"] == eval_recording and set(plans) >= {"constant", "oracle", "oracle_margin", "starts"}
+    probe = plans["bearing_probe"]
+    assert probe["fit_starts"] > 0 and probe["test_starts"] == plans["starts"] and 0 <= probe["sign_accuracy"] <= 1
     assert main(["evaluate-model", "--model", tiny_run, "--plans", str(tmp_path / "none")]) == 2
     assert "not found" in capsys.readouterr().err
 

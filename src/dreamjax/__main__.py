@@ -86,6 +86,7 @@ def cmd_evaluate_model(args):
         print(f"{k:>15}: {'n/a' if v is None else f'{v:.4f}'}")
     print(f"{'':>15}  ({m['pairs']} pairs, {m['goal_frames']} goal frames, {which} of {root})")
     if args.plans:
+        from dreamjax.errors import StageError
         from dreamjax.evaluate import offline
 
         plans = offline.plan_check(model, params, train.model_inputs(data.load(args.plans), cfg.model))
@@ -97,6 +98,15 @@ def cmd_evaluate_model(args):
                   f"{r['dream_goal_rate']:.2f}{seen}, real success {100 * r['real_success']:.0f}%")
         print(f"{'oracle margin':>15}: {plans['oracle_margin']:.2f}  ({plans['starts']} starts of {args.plans}; "
               f"> 0 when the dream rewards turning to the target over driving straight)")
+        try:
+            probe = offline.bearing_probe(model, params, rec, train.model_inputs(data.load(args.plans), cfg.model))
+        except StageError as e:
+            print(f"{'bearing probe':>15}: n/a ({e})")
+        else:
+            m["plans"]["bearing_probe"] = probe
+            print(f"{'bearing probe':>15}: R^2 {probe['r2']:.2f}, left/right right {100 * probe['sign_accuracy']:.0f}% "
+                  f"(ridge from Enc to the target's bearing, fitted on {probe['fit_starts']} starts of {root}, "
+                  f"tested on {probe['test_starts']} of {args.plans}; near 50% when the state lacks it)")
     if args.json:
         data.write_json(args.json, m)
         print(f"wrote {args.json}")

@@ -121,3 +121,33 @@ def test_plan_check_applies_h_to_the_real_views(constant, eval_recording):
         assert out["constant"]["real_view_goal_rate"] == rate and out["oracle"]["real_view_goal_rate"] == rate
     elsewhere = dataclasses.replace(rec, manifest={**rec.manifest, "source": "import"})
     assert "real_view_goal_rate" not in offline.plan_check(model, mparams, elsewhere)["oracle"]
+
+
+def test_ridge_probe_scores_linear_features_high_and_noise_low():
+    rng = np.random.default_rng(0)
+    y = rng.uniform(-0.5, 0.5, 400)
+    informative = np.c_[y, rng.normal(size=(400, 20))]
+    good = offline.ridge_probe(informative[:300], y[:300], informative[300:], y[300:], ridge=1.0)
+    assert good["r2"] > 0.95 and good["sign_accuracy"] > 0.95
+    noise = rng.normal(size=(400, 2000))  # more dimensions than fit rows: the dual form
+    bad = offline.ridge_probe(noise[:300], y[:300], noise[300:], y[300:])
+    assert bad["r2"] < 0.1 and bad["sign_accuracy"] < 0.7
+
+
+def test_bearing_probe_pairs_each_start_state_with_its_bearing(eval_recording):
+    """A state that reads the bearing off the first pixel is probed perfectly; a
+    mix-up of frames and bearings would not be."""
+    rec = data.load(eval_recording)
+    frames = offline.start_frames(rec)
+    images = rec.images.copy()
+    for f in frames:
+        images[f, 0, 0, 0] = np.uint8(round(127 + 200 * office.bearing(rec.poses[f], rec.target_xy[f])))
+    rec = dataclasses.replace(rec, images=images)
+
+    class FirstPixel:
+        def state(self, params, x):
+            return np.asarray(x)[:, 0, 0, :1].astype(np.float64)
+
+    out = offline.bearing_probe(FirstPixel(), None, rec, rec, ridge=1e-6)
+    assert out["fit_starts"] == out["test_starts"] == len(frames)
+    assert out["r2"] > 0.999 and out["sign_accuracy"] == 1.0

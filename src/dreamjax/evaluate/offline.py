@@ -155,6 +155,42 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
     return out
 
 
+def ridge_probe(x_fit, y_fit, x_test, y_test, ridge: float = 100.0) -> dict:
+    """Ridge regression from features (N, D) to a scalar (N,), fitted on standardised
+    ``x_fit`` and scored on ``x_test``: R^2 (1 - SSE/SST, <= 0 for no skill) and the
+    fraction of test signs it gets right. Solved in the smaller of the N and D forms."""
+    mean, std = x_fit.mean(0), x_fit.std(0) + 1e-6
+    a, b = (x_fit - mean) / std, (x_test - mean) / std
+    y0 = y_fit.mean()
+    if len(a) < a.shape[1]:
+        w = a.T @ np.linalg.solve(a @ a.T + ridge * np.eye(len(a)), y_fit - y0)
+    else:
+        w = np.linalg.solve(a.T @ a + ridge * np.eye(a.shape[1]), a.T @ (y_fit - y0))
+    pred = b @ w + y0
+    r2 = 1.0 - np.sum((pred - y_test) ** 2) / max(np.sum((y_test - y_test.mean()) ** 2), 1e-12)
+    return {"r2": float(r2), "sign_accuracy": float(np.mean(np.sign(pred) == np.sign(y_test)))}
+
+
+def bearing_probe(model, mparams, fit_rec: data.Recording, test_rec: data.Recording, ridge: float = 100.0,
+                  batch: int = 256) -> dict:
+    """Does the state s = Enc(I) know where the target lies? A :func:`ridge_probe` from
+    the flattened state to the target's bearing (radians, office.bearing), fitted on
+    the start frames of ``fit_rec`` (the model's training recording) and tested on
+    those of ``test_rec``. No policy can steer to a target whose bearing the start
+    state lacks (sign accuracy near 0.5)."""
+    def features(rec, frames):
+        return np.concatenate([np.asarray(model.state(mparams, jnp.asarray(rec.images[frames[i:i + batch]])))
+                               .reshape(len(frames[i:i + batch]), -1) for i in range(0, len(frames), batch)])
+
+    def bearings(rec, frames):
+        return np.array([office.bearing(rec.poses[f], rec.target_xy[f]) for f in frames])
+
+    fit, test = start_frames(fit_rec), start_frames(test_rec)
+    out = ridge_probe(features(fit_rec, fit), bearings(fit_rec, fit), features(test_rec, test),
+                      bearings(test_rec, test), ridge)
+    return {**out, "fit_starts": int(len(fit)), "test_starts": int(len(test)), "ridge": ridge}
+
+
 def office_world(rec: data.Recording):
     """A world that renders what the robot would see in ``rec``'s room: for the office's
     own recordings without the pipe (whose place a recording does not give), else None."""
