@@ -170,3 +170,11 @@ def test_near_and_far_starts_face_the_target_at_their_gap(gap):
             assert gap[0] <= g <= gap[1] + 0.011
             assert abs(office.bearing(obs.pose, obs.target_xy)) <= office.FACING_JITTER + 1e-6
             assert (obs.classes == office.CLASSES.index("target")).any(), f"target not in view, seed {seed}"
+
+
+def test_a_world_leaves_no_temporary_files_even_unclosed():
+    """Collect's worker processes exit without closing their worlds."""
+    w = OfficeWorld(32)
+    assert not os.path.exists(w._tmp)
+    assert w.reset(np.random.default_rng(0)).image.shape == (32, 32, 3)
+    w.close()

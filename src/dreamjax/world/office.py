@@ -240,6 +240,7 @@ class OfficeWorld:
         except Exception:
             self.close()
             raise
+        shutil.rmtree(self._tmp, ignore_errors=True)  # loaded: worker processes that never close leave nothing
         self._noise_rng = np.random.default_rng(0)
         self.pose = np.array([1.0, 1.0, 0.0])
         self.target_id = 0
