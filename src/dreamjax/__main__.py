@@ -26,7 +26,8 @@ def cmd_collect(args):
 
     given = dict(episodes=args.episodes, steps=args.steps, seed=args.seed, image_size=args.image_size,
                  targets=args.targets, obstacle=args.obstacle or None, actuation_noise=args.actuation_noise,
-                 near_fraction=args.near_fraction, far_fraction=args.far_fraction, smooth=args.smooth, segmentation=args.segmentation or None)
+                 near_fraction=args.near_fraction, far_fraction=args.far_fraction, smooth=args.smooth,
+                 segmentation=args.segmentation or None)
     cfg = collect.CollectConfig(**{k: v for k, v in given.items() if v is not None})
     m = collect.collect(args.out, cfg, workers=args.workers, progress=not args.quiet)
     s = m["stats"]
@@ -89,7 +90,8 @@ def cmd_evaluate_model(args):
         from dreamjax.errors import StageError
         from dreamjax.evaluate import offline
 
-        plans = offline.plan_check(model, params, train.model_inputs(data.load(args.plans), cfg.model))
+        plan_rec = train.model_inputs(data.load(args.plans), cfg.model)
+        plans = offline.plan_check(model, params, plan_rec)
         m["plans"] = {"data": args.plans, **plans}
         for name in ("constant", "oracle"):
             r = plans[name]
@@ -99,7 +101,7 @@ def cmd_evaluate_model(args):
         print(f"{'oracle margin':>15}: {plans['oracle_margin']:.2f}  ({plans['starts']} starts of {args.plans}; "
               f"> 0 when the dream rewards turning to the target over driving straight)")
         try:
-            probe = offline.bearing_probe(model, params, rec, train.model_inputs(data.load(args.plans), cfg.model))
+            probe = offline.bearing_probe(model, params, rec, plan_rec)
         except StageError as e:
             print(f"{'bearing probe':>15}: n/a ({e})")
         else:

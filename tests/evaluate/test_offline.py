@@ -1,6 +1,7 @@
 import dataclasses
 import math
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -146,7 +147,7 @@ def test_bearing_probe_pairs_each_start_state_with_its_bearing(eval_recording):
 
     class FirstPixel:
         def state(self, params, x):
-            return np.asarray(x)[:, 0, 0, :1].astype(np.float64)
+            return x[:, 0, 0, :1].astype(jnp.float32)
 
     out = offline.bearing_probe(FirstPixel(), None, rec, rec, ridge=1e-6)
     assert out["fit_starts"] == out["test_starts"] == len(frames)

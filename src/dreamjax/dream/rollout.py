@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from dreamjax.model.dreaming import DreamingModel
 from dreamjax.rng import make_key
@@ -117,6 +118,12 @@ def open_loop(model: DreamingModel, params, s0, actions):
     d = rollout(model, params, None, None, make_key(0), s0, actions=actions,
                 terminate=False, keep_states=True)
     return d.states
+
+
+def encode_frames(model: DreamingModel, params, images, batch: int = 256):
+    """Enc(I) (the mean) of uint8 images (N, S, S, C) in batches, numpy (N, *state)."""
+    enc = jax.jit(model.state)
+    return np.concatenate([np.asarray(enc(params, images[i : i + batch])) for i in range(0, len(images), batch)])
 
 
 def prior_states(model: DreamingModel, key, n: int):

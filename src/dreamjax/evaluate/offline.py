@@ -132,6 +132,7 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
     constant = np.tile(A.FORWARD, (len(frames), horizon, 1))
     out = {"starts": int(len(frames))}
     world = office_world(rec)
+    h = jax.jit(lambda x: model.goal_prob(mparams, model.state(mparams, x)))
     for name, plans in (("constant", constant), ("oracle", oracle_actions(rec, frames, horizon))):
         d = R.rollout(model, mparams, None, None, make_key(0), s0, actions=jnp.asarray(plans))
         mask = np.asarray(d.mask)
@@ -141,7 +142,6 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
                      "dream_goal_rate": float(np.mean((np.asarray(d.goal[:, 1:]) > R.GOAL_THRESHOLD).any(axis=1))),
                      "real_success": float(np.mean(success))}
         if world is not None:
-            h = jax.jit(lambda x: model.goal_prob(mparams, model.state(mparams, x)))
             fired = []
             for n, f in enumerate(frames):
                 poses = dead_reckon("approach", rec.poses[f], plans[n], np.ones(horizon), rec.target_xy[f],
@@ -179,8 +179,7 @@ def bearing_probe(model, mparams, fit_rec: data.Recording, test_rec: data.Record
     those of ``test_rec``. No policy can steer to a target whose bearing the start
     state lacks (sign accuracy near 0.5)."""
     def features(rec, frames):
-        return np.concatenate([np.asarray(model.state(mparams, jnp.asarray(rec.images[frames[i:i + batch]])))
-                               .reshape(len(frames[i:i + batch]), -1) for i in range(0, len(frames), batch)])
+        return R.encode_frames(model, mparams, rec.images[frames], batch).reshape(len(frames), -1)
 
     def bearings(rec, frames):
         return np.array([office.bearing(rec.poses[f], rec.target_xy[f]) for f in frames])

@@ -53,9 +53,7 @@ def real_bank(model, mparams, mcfg, model_run: str, batch: int = 256) -> np.ndar
     episodes = train.read_json(os.path.join(model_run, "config.json")).get("train_episodes")
     if episodes:
         rec = rec.subset(episodes)
-    enc = jax.jit(model.state)
-    return np.concatenate([np.asarray(enc(mparams, rec.images[i : i + batch]))
-                           for i in range(0, len(rec.images), batch)])
+    return R.encode_frames(model, mparams, rec.images, batch)
 
 
 def model_path(run: str) -> str:

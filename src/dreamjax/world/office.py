@@ -112,6 +112,11 @@ def bearing(pose, target_xy) -> float:
     return (b + math.pi) % (2 * math.pi) - math.pi
 
 
+def camera_eye(x: float, y: float, th: float) -> tuple:
+    """The camera's position (x, y, z) for the robot at pose (x, y, th)."""
+    return (x + CAMERA_FORWARD * math.cos(th), y + CAMERA_FORWARD * math.sin(th), CAMERA_HEIGHT)
+
+
 def goal_flag(pose, target_xy, target_radius) -> bool:
     """The goal: within GOAL_GAP of the target's edge and facing it (paper Section 6.4)."""
     if goal_gap(pose, target_xy, target_radius) > GOAL_GAP:
@@ -412,7 +417,7 @@ class OfficeWorld:
         body = self.target_bodies[self.target_id]
         lo, hi = self._call(p.getAABB, body)
         goal = np.array([(a + b) / 2 for a, b in zip(lo, hi)])
-        eye = np.array([x + CAMERA_FORWARD * math.cos(th), y + CAMERA_FORWARD * math.sin(th), CAMERA_HEIGHT])
+        eye = np.array(camera_eye(x, y, th))
         clear = (ROBOT_RADIUS - CAMERA_FORWARD + 0.02) / max(np.hypot(*(goal - eye)[:2]), 1e-6)
         hit = self._call(p.rayTest, tuple(eye + min(clear, 1.0) * (goal - eye)), tuple(goal))[0][0]
         return hit in (body, self.pipe)
@@ -512,7 +517,7 @@ class OfficeWorld:
         """(eye, look-at point) of the robot's forward camera at its current pose."""
         x, y, th = self.pose
         c, s = math.cos(th), math.sin(th)
-        eye = (x + CAMERA_FORWARD * c, y + CAMERA_FORWARD * s, CAMERA_HEIGHT)
+        eye = camera_eye(x, y, th)
         pitch = math.radians(CAMERA_PITCH_DEG)
         look = (eye[0] + c * math.cos(pitch), eye[1] + s * math.cos(pitch), eye[2] + math.sin(pitch))
         return eye, look
