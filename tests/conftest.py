@@ -11,11 +11,14 @@ TINY = collect.CollectConfig(episodes=3, steps=6, seed=7, image_size=32, targets
 
 
 def pytest_configure(config):
-    # Reuse compiled programs across the many small trainings of the suite.
-    cache = os.path.join(config.rootpath, ".pytest_cache", "jax")
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    # Reuse compiled programs across the many small trainings of the suite, in this
+    # process and in the `python -m dreamjax` processes the tests start (JAX reads
+    # these flags from the environment).
+    settings = {"jax_compilation_cache_dir": os.path.join(config.rootpath, ".pytest_cache", "jax"),
+                "jax_persistent_cache_min_compile_time_secs": 0.5, "jax_persistent_cache_min_entry_size_bytes": 0}
+    for name, value in settings.items():
+        jax.config.update(name, value)
+        os.environ[name.upper()] = str(value)
 
 
 @pytest.fixture(scope="session")
@@ -64,7 +67,7 @@ def eval_recording(tmp_path_factory):
 
 
 TINY_MODEL = ["model.state_channels=8", "model.encoder_channels=[4,8,8]", "model.decoder_channels=[8,8,4,3]",
-              "train.batch=4", "train.val_fraction=0.34"]
+              "model.transition_channels=[32,32,16]", "train.batch=4", "train.val_fraction=0.34"]
 
 
 def tiny_train_cfg(data, *extra):

@@ -17,3 +17,6 @@ def test_transition_flops_of_the_paper_model():
     total = bench.transition_flops(ModelConfig())
     assert f < total < f * 1.03
     assert np.isclose(total / 1e6, 12.2, atol=0.1)
+    narrow = bench.transition_flops(ModelConfig(transition_channels=(64, 32, 16)))
+    f_narrow = 2 * 4 * (4 * 320 * 64 + 64 * 32 + 4 * 32 * 16 + 16 * 256)
+    assert np.isclose(total - narrow, f - f_narrow)  # F's widths come from the config

@@ -96,8 +96,9 @@ def cmd_evaluate_model(args):
         for name in ("constant", "oracle"):
             r = plans[name]
             seen = f", H on real views {r['real_view_goal_rate']:.2f}" if "real_view_goal_rate" in r else ""
+            spread = f", spread {r['dream_spread']:.3g}/step" if cfg.model.ensemble > 1 else ""
             print(f"{name + ' plan':>15}: dreamed return {r['dream_return']:7.2f}, dreamed goal rate "
-                  f"{r['dream_goal_rate']:.2f}{seen}, real success {100 * r['real_success']:.0f}%")
+                  f"{r['dream_goal_rate']:.2f}{seen}{spread}, real success {100 * r['real_success']:.0f}%")
         print(f"{'oracle margin':>15}: {plans['oracle_margin']:.2f}  ({plans['starts']} starts of {args.plans}; "
               f"> 0 when the dream rewards turning to the target over driving straight)")
         try:

@@ -78,8 +78,9 @@ def transition_flops(cfg: ModelConfig, hidden: int = 32) -> int:
     macs = conv_macs(g, c, hidden, g, False) + hidden * 3  # actor
     macs += 3 * 64 + 64 * 128  # action fc layers
     macs += conv_macs(3, 32, 32, g, True) + conv_macs(1, 32, 64, g, True)  # action convs
-    macs += conv_macs(3, c + 64, 512, g, True) + conv_macs(1, 512, 512, g, True)
-    macs += conv_macs(3, 512, 256, g, True) + conv_macs(1, 256, c, g, True)  # F
+    w0, w1, w2 = cfg.transition_channels
+    macs += conv_macs(3, c + 64, w0, g, True) + conv_macs(1, w0, w1, g, True)
+    macs += conv_macs(3, w1, w2, g, True) + conv_macs(1, w2, c, g, True)  # F
     macs += conv_macs(min(2, g), c, 32, g, False) + 32 * (g - min(2, g) + 1) ** 2  # R
     return 2 * macs
 

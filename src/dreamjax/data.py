@@ -244,13 +244,8 @@ class Recording:
         p = np.arange(self.num_pairs - k + 1)
         return p[self.pair_frame[p + k - 1] == self.pair_frame[p] + k - 1]
 
-    def batches(self, batch_size: int, seed: int | None = 0, drop_last: bool = False, k: int = 1):
-        """Yield ``(I_t, a_t, I_t+1, goal_t+1)`` numpy batches over all pairs once (with
-        ``k`` > 1, over the pairs that start a k-step window, see :meth:`pairs`).
-
-        Shapes: uint8 (B, H, W, 3), float32 (B, 3), uint8 (B, H, W, 3), bool (B,).
-        Shuffled with ``seed``; in order when ``seed`` is None.
-        """
+    def batch_indices(self, batch_size: int, seed: int | None = 0, drop_last: bool = False, k: int = 1):
+        """Yield the pair indices (B,) of each batch of :meth:`batches`."""
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         idx = self.window_pairs(k)
@@ -258,7 +253,17 @@ class Recording:
         order = idx if seed is None else idx[np.random.default_rng(seed).permutation(n)]
         stop = n - n % batch_size if drop_last else n
         for start in range(0, stop, batch_size):
-            yield self.pairs(order[start : start + batch_size], k)
+            yield order[start : start + batch_size]
+
+    def batches(self, batch_size: int, seed: int | None = 0, drop_last: bool = False, k: int = 1):
+        """Yield ``(I_t, a_t, I_t+1, goal_t+1)`` numpy batches over all pairs once (with
+        ``k`` > 1, over the pairs that start a k-step window, see :meth:`pairs`).
+
+        Shapes: uint8 (B, H, W, 3), float32 (B, 3), uint8 (B, H, W, 3), bool (B,).
+        Shuffled with ``seed``; in order when ``seed`` is None.
+        """
+        for idx in self.batch_indices(batch_size, seed, drop_last, k):
+            yield self.pairs(idx, k)
 
     def target_batches(self, batch_size: int, seed: int = 0, drop_last: bool = False, k: int = 1):
         """Yield ``(target_id, batch)`` where every batch comes from one target (for

@@ -11,7 +11,8 @@ from dreamjax.rng import make_key
 
 class CountingModel:
     """A stand-in model: state (B, 2) = (steps taken, goal step); f adds one step; the
-    goal detector fires once the count reaches the goal step."""
+    goal detector fires once the count reaches the goal step; the members' spread is
+    a tenth of the new count."""
 
     def step(self, params, s, a):
         return s + jnp.array([1.0, 0.0])
@@ -21,7 +22,7 @@ class CountingModel:
 
     def dream_step(self, params, s, a):
         nxt = self.step(params, s, a)
-        return nxt, self.goal_prob(params, nxt)
+        return nxt, self.goal_prob(params, nxt), 0.1 * nxt[:, 0]
 
 
 def forward(_, key, s):
@@ -38,6 +39,16 @@ def test_steps_after_the_end_are_masked_and_the_state_held():
     np.testing.assert_array_equal(d.states[0, :, 0], [0, 1, 2, 3, 3, 3])  # held after the goal
     np.testing.assert_array_equal(d.states[1, :, 0], [0, 0, 0, 0, 0, 0])
     np.testing.assert_array_equal(d.goal[0], [0, 0, 0, 1, 1, 1])
+
+
+def test_the_penalty_charges_each_taken_step_its_spread():
+    """penalty lambda: r_t - lambda u_t on the steps taken, nothing after the end."""
+    s0 = jnp.array([[0.0, 3.0], [0.0, 9.0]])
+    d = R.rollout(CountingModel(), None, forward, None, make_key(0), s0, horizon=4, penalty=2.0)
+    np.testing.assert_allclose(d.spread, [[0.1, 0.2, 0.3, 0.0], [0.1, 0.2, 0.3, 0.4]], atol=1e-6)
+    np.testing.assert_allclose(d.rewards, [[-1.2, -1.4, 99.4, 0.0], [-1.2, -1.4, -1.6, -1.8]], atol=1e-5)
+    plain = R.rollout(CountingModel(), None, forward, None, make_key(0), s0, horizon=4)
+    np.testing.assert_array_equal(plain.rewards, [[-1, -1, 100, 0], [-1, -1, -1, -1]])
 
 
 def test_avoid_reward_is_speed_in_metres_and_minus_100_at_the_goal():

@@ -153,9 +153,10 @@ def test_multi_step_terms_follow_the_open_loop_dream(trained, tiny_recording, tm
 
 
 def test_an_ensemble_trains_every_member_and_resumes(tiny_recording, tmp_path, interrupt_after_first_checkpoint):
-    """model.ensemble=3: K transitions from different inits, each fitted (its state loss
-    falls), and the run resumes as any other."""
-    cfg = tiny_cfg(tiny_recording, "train.epochs=2", "model.ensemble=3", "train.rollout_steps=2")
+    """model.ensemble=3 with train.bootstrap: K transitions from different inits, each on
+    its own resample, each fitted (its state loss falls), and the run resumes as any other."""
+    cfg = tiny_cfg(tiny_recording, "train.epochs=2", "model.ensemble=3", "train.rollout_steps=2",
+                   "train.bootstrap=true", "model.transition_channels=[512,512,256]")  # fits in 2 epochs
     whole = str(tmp_path / "whole")
     train.train(whole, cfg, progress=False)
     model, params, _ = train.load_run(whole)
@@ -175,6 +176,62 @@ def test_an_ensemble_trains_every_member_and_resumes(tiny_recording, tmp_path, i
     train.train(part, cfg, resume=True, progress=False)
     resumed = train.load_run(part)[1]
     jax.tree_util.tree_map(np.testing.assert_array_equal, params, resumed)
+
+
+def test_bootstrap_counts_weigh_each_members_examples(tiny_recording):
+    """train.bootstrap: fixed Poisson(1) resample counts per member and pair, from the
+    seed; a member's state and goal losses weigh its examples by them, so a pair it
+    did not draw (count 0) gives it no gradient."""
+    cfg = tiny_cfg(tiny_recording, "model.ensemble=3", "train.bootstrap=true")
+    counts = train.bootstrap_counts(cfg, 4000)
+    assert counts.shape == (3, 4000) and abs(counts.mean() - 1.0) < 0.05 and (counts == 0).mean() > 0.3
+    np.testing.assert_array_equal(counts, train.bootstrap_counts(cfg, 4000))
+    assert not np.array_equal(counts[0], counts[1])
+    assert not np.array_equal(counts, train.bootstrap_counts(dataclasses.replace(cfg, seed=1), 4000))
+
+    model = train.DreamingModel(dataclasses.replace(cfg.model, image_size=32))
+    params = model.init(make_key(0))
+    f = jax.random.normal(make_key(1), (3, 4, *model.cfg.state_shape()))
+    target = jax.random.normal(make_key(2), (4, *model.cfg.state_shape()))
+    label = jnp.array([True, False, False, True])
+    w = jnp.array([[1.0, 2.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0]])
+    sse = jnp.sum((f - target) ** 2, axis=(2, 3, 4))
+    np.testing.assert_allclose(train.member_state_loss(f, target, w), jnp.mean(w * sse), rtol=1e-5)
+    np.testing.assert_allclose(train.member_state_loss(f, target, jnp.ones((3, 4))),
+                               train.member_state_loss(f, target), rtol=1e-6)
+    both = lambda f: train.member_state_loss(f, target, w) + train.member_goal_loss(model, params, f, label, 2.0,
+                                                                                      True, w)
+    g = jax.grad(both)(f)
+    assert np.all(np.asarray(g[1]) == 0) and np.all(np.asarray(g[0, 2]) == 0)
+    assert np.any(np.asarray(g[0, 1]) != 0) and np.any(np.asarray(g[2]) != 0)
+    for bad in ("model.ensemble=1", "model.variant=tsd"):
+        with pytest.raises(train.TrainingError, match="train.bootstrap"):
+            train.train("unused", tiny_cfg(tiny_recording, "model.ensemble=3", "train.bootstrap=true", bad),
+                        progress=False)
+
+
+def test_clip_norm_clips_the_gradient_before_adam(tiny_recording):
+    """train.clip_norm=c: each step's update is Adam's on g * min(1, c / |g|); the
+    default (0) is plain Adam; a negative c is an error."""
+    grads = [{"w": jnp.array([30.0, -40.0]), "b": jnp.array([0.0])}, {"w": jnp.array([0.3, 0.1]), "b": jnp.array([0.2])}]
+    params = {"w": jnp.zeros(2), "b": jnp.zeros(1)}
+
+    def updates(opt, scale=lambda g: g):
+        state, out = opt.init(params), []
+        for g in grads:
+            u, state = opt.update(scale(g), state, params)
+            out.append(u)
+        return out
+
+    clipped, _ = train.make_optimizer(train.TrainConfig(clip_norm=5.0), 10)
+    plain, _ = train.make_optimizer(train.TrainConfig(), 10)
+    norm = lambda g: float(np.sqrt(sum(float(jnp.sum(x**2)) for x in g.values())))
+    by_hand = updates(plain, lambda g: {k: v * min(1.0, 5.0 / norm(g)) for k, v in g.items()})
+    for got, want in zip(updates(clipped), by_hand):
+        jax.tree_util.tree_map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-8), got, want)
+    assert not np.allclose(updates(plain)[1]["w"], by_hand[1]["w"])  # the clip changed the second step
+    with pytest.raises(train.TrainingError, match="train.clip_norm"):
+        train.train("unused", tiny_cfg(tiny_recording, "train.clip_norm=-1"), progress=False)
 
 
 def test_goal_loss_shapes_the_dream_only_when_asked(trained, tiny_recording):

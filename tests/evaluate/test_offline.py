@@ -106,6 +106,7 @@ def test_plan_check_compares_the_dreamed_plans(constant, eval_recording):
         assert 0.0 <= out[name]["real_success"] <= 1.0 and 0.0 <= out[name]["dream_goal_rate"] <= 1.0
         assert -30.0 <= out[name]["dream_return"] <= 100.0
         assert 0.0 <= out[name]["real_view_goal_rate"] <= 1.0
+        assert out[name]["dream_spread"] == 0.0  # a single model's members cannot disagree
     assert out == offline.plan_check(model, mparams, rec)
 
 

@@ -84,9 +84,41 @@ def test_cli_learn_then_evaluate_constant_and_mpc(tiny_run, eval_recording, tmp_
     assert "success" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("algo", ["reinforce", "cmaes"])
+def test_the_penalty_lowers_each_dreamed_return_by_lambda_times_the_spread(algo):
+    """penalty lambda with an ensemble: the same dream, each return lower by lambda
+    times its summed spread (mean over trajectories), for the gradient learners and
+    CMA-ES alike."""
+    from dreamjax.dream import train
+    from dreamjax.learn import cmaes, reinforce
+    from dreamjax.model.dreaming import DreamingModel
+    from dreamjax.rng import make_key
+    from tests.conftest import tiny_train_cfg
+
+    model = DreamingModel(dataclasses.replace(tiny_train_cfg("", "model.ensemble=2").model, image_size=32))
+    mparams = model.init(make_key(0))
+    s0 = jax.random.normal(make_key(1), (8, *model.cfg.state_shape()))
+    maker = reinforce.make if algo == "reinforce" else cmaes.make
+    out = {}
+    for lam in (0.0, 5.0):
+        learner = maker(model, mparams, cfg("unused", algo, f"penalty={lam}"))
+        _, out[lam] = jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0)
+    if algo == "reinforce":
+        assert out[5.0]["spread"] > 0 and out[5.0]["spread"] == out[0.0]["spread"]
+        want = out[0.0]["return"] - 5.0 * out[0.0]["spread"] * out[0.0]["length"]
+        np.testing.assert_allclose(out[5.0]["return"], want, rtol=1e-4)
+    else:
+        assert out[5.0]["return"] < out[0.0]["return"] - 0.1
+
+
 def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
     with pytest.raises(ValueError, match="algo must be one of"):
         LearnConfig(algo="dqn")
+    with pytest.raises(ValueError, match="penalty must be >= 0"):
+        cfg(tiny_run, "reinforce", "penalty=-1")
+    with pytest.raises(run.LearnError, match="model.ensemble=1"):
+        run.learn(str(tmp_path / "pen"), cfg(tiny_run, "reinforce", "penalty=1"), progress=False)
+    assert not os.path.exists(tmp_path / "pen")
     with pytest.raises(ValueError, match="rl.batch must be >= 1"):
         cfg(tiny_run, "reinforce", "rl.batch=0")
     assert main(["learn", "--model", str(tmp_path / "nope"), "--algo", "reinforce", "--out", str(tmp_path / "x")]) == 2

@@ -8,6 +8,8 @@ import pytest
 from dreamjax.rng import make_key
 from dreamjax.model.dreaming import DreamingModel, ModelConfig, decoder_plan, encoder_plan, param_shapes
 
+SMALL_F = (32, 32, 16)  # F's widths in the small test models (quick to compile)
+
 # Appendix A, by hand: (kernel shape, bias size) per layer.
 APPENDIX_A = {
     "encoder/conv_0": ((4, 4, 3, 32), 32),
@@ -33,6 +35,16 @@ APPENDIX_A = {
     "reward/conv_0": ((2, 2, 256, 32), 32),
     "reward/conv_1": ((1, 1, 32, 1), 1),
 }
+
+
+def forward(model, params, images, actions):
+    """Enc's mean, Dec(mu), f(mu, a) and H(mu) in one compiled call (op-by-op dispatch
+    of these models is many times slower to run and to compile)."""
+    def f(p, x, a):
+        mu, _ = model.encode(p, x)
+        return mu, model.decode(p, mu), model.step(p, mu, a), model.goal_prob(p, mu)
+
+    return jax.jit(f)(params, images, actions)
 
 
 @pytest.fixture(scope="module")
@@ -76,43 +88,43 @@ def test_layer_plans_for_input_and_representation_sizes(size, grid, enc_layers, 
 @pytest.mark.parametrize("size, grid", [(32, 2), (128, 2), (64, 1), (64, 4)])
 def test_models_of_other_sizes_run(size, grid):
     cfg = ModelConfig(image_size=size, grid=grid, state_channels=8, encoder_channels=(4, 8, 8, 8),
-                      decoder_channels=(8, 4, 3))
+                      decoder_channels=(8, 4, 3), transition_channels=SMALL_F)
     model = DreamingModel(cfg)
     params = model.init(make_key(0))
-    mu, _ = model.encode(params, jnp.zeros((1, size, size, 3), jnp.uint8))
-    assert mu.shape == (1, grid, grid, 8)
-    assert model.decode(params, mu).shape == (1, size, size, 3)
-    assert model.step(params, mu, jnp.zeros((1, 3))).shape == mu.shape
-    assert model.goal_prob(params, mu).shape == (1,)
+    mu, image, nxt, h = forward(model, params, jnp.zeros((1, size, size, 3), jnp.uint8), jnp.zeros((1, 3)))
+    assert mu.shape == nxt.shape == (1, grid, grid, 8)
+    assert image.shape == (1, size, size, 3)
+    assert h.shape == (1,)
 
 
 def test_linear_variant_has_a_vector_state():
     cfg = ModelConfig(variant="linear", latent_dim=32, encoder_channels=(4, 8, 8, 16), decoder_channels=(8, 4, 3))
     model = DreamingModel(cfg)
     params = model.init(make_key(0))
-    mu, _ = model.encode(params, jnp.zeros((2, 64, 64, 3), jnp.uint8))
-    assert mu.shape == (2, 32)
-    assert model.step(params, mu, jnp.zeros((2, 3))).shape == (2, 32)
-    assert model.decode(params, mu).shape == (2, 64, 64, 3)
+    mu, image, nxt, _ = forward(model, params, jnp.zeros((2, 64, 64, 3), jnp.uint8), jnp.zeros((2, 3)))
+    assert mu.shape == nxt.shape == (2, 32)
+    assert image.shape == (2, 64, 64, 3)
     assert param_shapes(params)["encoder/mu/kernel"] == (2 * 2 * 16, 32)
 
 
 def test_tsd_has_one_decoder_per_target():
-    cfg = ModelConfig(variant="tsd", num_targets=3, state_channels=8, image_size=32, decoder_channels=(8, 8, 4, 3))
+    cfg = ModelConfig(variant="tsd", num_targets=3, state_channels=8, image_size=32, decoder_channels=(8, 8, 4, 3),
+                      transition_channels=SMALL_F)
     model = DreamingModel(cfg)
     params = model.init(make_key(0))
     assert param_shapes(params)["decoder/deconv_3/kernel"] == (3, 4, 4, 4, 3)
     s = jax.random.normal(make_key(1), (2, 2, 2, 8))
-    every = model.decode_all_targets(params, s)
+    groups = jax.random.normal(make_key(2), (2, 3, 2, 2, 8))  # group 0 -> decoder 2, group 1 -> decoder 0
+    every, one, out, by_hand = jax.jit(lambda p: (
+        model.decode_all_targets(p, s), model.decode(p, s, 2), model.decode_grouped(p, groups, jnp.array([2, 0])),
+        (model.decode(p, groups[0], 2), model.decode(p, groups[1], 0))))(params)
     assert every.shape == (3, 2, 32, 32, 3)
-    np.testing.assert_allclose(model.decode(params, s, 2), every[2], atol=1e-6)
+    np.testing.assert_allclose(one, every[2], atol=1e-6)
     assert not np.allclose(every[0], every[1])  # the decoders differ
     with pytest.raises(ValueError, match="needs a target"):
         model.decode(params, s)
-    groups = jax.random.normal(make_key(2), (2, 3, 2, 2, 8))  # group 0 -> decoder 2, group 1 -> decoder 0
-    out = model.decode_grouped(params, groups, jnp.array([2, 0]))
-    np.testing.assert_allclose(out[0], model.decode(params, groups[0], 2), atol=1e-6)
-    np.testing.assert_allclose(out[1], model.decode(params, groups[1], 0), atol=1e-6)
+    np.testing.assert_allclose(out[0], by_hand[0], atol=1e-6)
+    np.testing.assert_allclose(out[1], by_hand[1], atol=1e-6)
 
 
 @pytest.mark.parametrize("rep, fc_shape", [("linear", (128, 32)), ("spatial", None), ("conv", None)])
@@ -126,16 +138,16 @@ def test_action_representation_ablation(rep, fc_shape):
 
 
 def test_fast_and_lax_forms_give_the_same_model_outputs():
-    small = dict(state_channels=16, encoder_channels=(8, 32, 32), decoder_channels=(16, 8, 8, 3), image_size=32)
+    small = dict(state_channels=16, encoder_channels=(8, 32, 32), decoder_channels=(16, 8, 8, 3), image_size=32,
+                 transition_channels=SMALL_F)
     fast, slow = DreamingModel(ModelConfig(**small)), DreamingModel(ModelConfig(fast=False, **small))
     params = fast.init(make_key(3))
     img = jax.random.randint(make_key(4), (2, 32, 32, 3), 0, 256).astype(jnp.uint8)
     a = jnp.array([[10.0, 5.0, -20.0], [-30.0, 20.0, 30.0]])
-    mu_f, mu_s = fast.state(params, img), slow.state(params, img)
+    (mu_f, *out_f), (mu_s, *out_s) = forward(fast, params, img, a), forward(slow, params, img, a)
     np.testing.assert_allclose(mu_f, mu_s, atol=1e-4, rtol=1e-4)
-    np.testing.assert_allclose(fast.decode(params, mu_f), slow.decode(params, mu_f), atol=1e-5)
-    np.testing.assert_allclose(fast.step(params, mu_f, a), slow.step(params, mu_f, a), atol=1e-4, rtol=1e-4)
-    np.testing.assert_allclose(fast.goal_logit(params, mu_f), slow.goal_logit(params, mu_f), atol=1e-4)
+    for f, s in zip(out_f, out_s):  # Dec, f and H, each of (nearly) the same state
+        np.testing.assert_allclose(f, s, atol=1e-4, rtol=1e-4)
 
 
 def test_bad_config_values_are_rejected():
@@ -145,24 +157,31 @@ def test_bad_config_values_are_rejected():
         ModelConfig(image_size=48)
     with pytest.raises(ValueError, match="model.action_rep"):
         ModelConfig(action_rep="x")
+    with pytest.raises(ValueError, match="model.transition_channels"):
+        ModelConfig(transition_channels=(512, 0, 256))
 
 
 def test_an_ensemble_steps_with_the_members_mean_and_a_unanimous_goal():
     cfg = ModelConfig(image_size=32, state_channels=8, encoder_channels=(4, 8, 8), decoder_channels=(8, 8, 4, 3),
-                      ensemble=3)
+                      transition_channels=SMALL_F, ensemble=3)
     m = DreamingModel(cfg)
     p = m.init(make_key(0))
-    assert p["transition"]["conv_3"]["kernel"].shape == (3, 1, 1, 256, 8)
+    assert p["transition"]["conv_0"]["kernel"].shape == (3, 3, 3, 8 + 64, 32)
+    assert p["transition"]["conv_3"]["kernel"].shape == (3, 1, 1, 16, 8)
     s = jax.random.normal(make_key(1), (5, 2, 2, 8))
     a = jnp.tile(jnp.array([[10.0, 5.0, -3.0]]), (5, 1))
     single = DreamingModel(dataclasses.replace(cfg, ensemble=1))
     member = lambda k: {**p, "transition": jax.tree_util.tree_map(lambda x: x[k], p["transition"])}
-    each = [single.step(member(k), s, a) for k in range(3)]
-    np.testing.assert_allclose(m.step(p, s, a), sum(each) / 3, rtol=1e-5, atol=1e-5)
-    nxt, g = m.dream_step(p, s, a)
+    each = [jax.jit(single.step)(member(k), s, a) for k in range(3)]
+    np.testing.assert_allclose(jax.jit(m.step)(p, s, a), sum(each) / 3, rtol=1e-5, atol=1e-5)
+    nxt, g, spread = jax.jit(m.dream_step)(p, s, a)
     np.testing.assert_allclose(nxt, sum(each) / 3, rtol=1e-5, atol=1e-5)
-    want = np.min([single.goal_prob(p, e) for e in each], axis=0)
+    want = np.min([jax.jit(single.goal_prob)(p, e) for e in each], axis=0)
     np.testing.assert_allclose(g, want, rtol=1e-5)
+    dev = np.stack([np.asarray(e) - np.asarray(nxt) for e in each])  # (3, 5, 2, 2, 8)
+    np.testing.assert_allclose(spread, np.sqrt((dev**2).sum(axis=(2, 3, 4)).mean(axis=0)), rtol=1e-4)
+    assert (np.asarray(spread) > 0).all()
+    np.testing.assert_array_equal(jax.jit(single.dream_step)(member(0), s, a)[2], np.zeros(5))
     assert not np.allclose(each[0], each[1])
     with pytest.raises(ValueError, match="model.ensemble"):
         ModelConfig(ensemble=0)

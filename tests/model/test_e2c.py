@@ -36,7 +36,8 @@ def test_e2c_transition_kl_matches_the_dense_formula(tiny_recording):
     x_t, x_t1 = (jnp.asarray(b, jnp.float32) / 255.0 for b in (batch[0], batch[2]))
     mu, log_var = model.encode(params, x_t)
     z = mu + 0.1
-    _, m = train.e2c_loss(model, train.TrainConfig(), params, batch, (x_t, x_t1), (mu, log_var, z), 1.0)
+    _, m = jax.jit(lambda p: train.e2c_loss(model, train.TrainConfig(), p, batch, (x_t, x_t1), (mu, log_var, z),
+                                            1.0))(params)
     z_hat, (v, r) = model.step_e2c(params, z, batch[1])
     mu1, log_var1 = model.encode(params, x_t1)
     kls = []

@@ -196,17 +196,20 @@ def test_bench_runs_single_threaded(exported):
 
 def test_online_through_the_export_matches_the_jax_path(exported):
     """In float64 both loops compute the same function to ~1e-12, so every trial takes
-    the same actions and poses; in float32 they agree to round-off and may part ways."""
+    the same actions and poses (and approach stops at the same step); in float32 they
+    agree to round-off and may part ways. Avoid never stops early, so its trials are
+    sure to take steps whatever the tiny model's goal detector says."""
     pol, npz = exported
     _, model, mparams, policy, actor = run.load_policy(pol)
-    kw = dict(task="approach", trials=3, seed=4, targets=("duck", "mug"), image_size=32, horizon=6, progress=False)
-    via_jax = online.evaluate(online.jax_decider(model, mparams, policy, actor, precision="float64"), **kw)
-    via_numpy = online.evaluate(online.export_decider(npz, precision="float64"), **kw)
-    assert via_jax["success_rate"] == via_numpy["success_rate"]
-    assert sum(t["steps"] for t in via_jax["per_trial"]) > 0
-    for a, b in zip(via_jax["per_trial"], via_numpy["per_trial"]):
-        assert (a["steps"], a["success"], a["stopped_by_goal"]) == (b["steps"], b["success"], b["stopped_by_goal"])
-        assert a["actions"] == b["actions"] and a["poses"] == b["poses"]
+    for task in ("approach", "avoid"):
+        kw = dict(task=task, trials=3, seed=4, targets=("duck", "mug"), image_size=32, horizon=6, progress=False)
+        via_jax = online.evaluate(online.jax_decider(model, mparams, policy, actor, precision="float64"), **kw)
+        via_numpy = online.evaluate(online.export_decider(npz, precision="float64"), **kw)
+        assert via_jax["success_rate"] == via_numpy["success_rate"]
+        for a, b in zip(via_jax["per_trial"], via_numpy["per_trial"]):
+            assert (a["steps"], a["success"], a["stopped_by_goal"]) == (b["steps"], b["success"], b["stopped_by_goal"])
+            assert a["actions"] == b["actions"] and a["poses"] == b["poses"]
+    assert sum(t["steps"] for t in via_jax["per_trial"]) == 3 * 6  # avoid: every step taken
     f32 = online.evaluate(online.export_decider(npz), **kw)
     for a, b in zip(f32["per_trial"], via_numpy["per_trial"]):
         np.testing.assert_allclose(a["actions"][:1], b["actions"][:1], atol=1e-3)

@@ -14,7 +14,10 @@ state already is a goal takes no step. Given ``actions`` instead of a policy it 
 open loop (real-vs-dreamed comparisons, Fig. 4; MPC's candidate sequences).
 
 Rewards (Section 6.3): approach R = +100 when H(s_t+1) > 0.5, else -1; avoid
-R = d_v (metres) per step, and -100 when H(s_t+1) > 0.5.
+R = d_v (metres) per step, and -100 when H(s_t+1) > 0.5. With a transition ensemble
+and ``penalty`` lambda > 0 every step also pays lambda u_t, u_t the members' spread
+(MOPO's uncertainty-penalised reward r - lambda u, Yu et al. 2020), so that a policy
+gains nothing from steering the dream where the members disagree.
 """
 
 from __future__ import annotations
@@ -52,7 +55,8 @@ class Dream(NamedTuple):
 
     actions (B, T, 3) physical; u (B, T, 3) the policy's pre-squash samples;
     rewards (B, T), zero where masked; mask (B, T), 1 where step t was taken;
-    goal (B, T+1) H(s_t); states (B, T+1, *state) or None (``keep_states=False``).
+    goal (B, T+1) H(s_t); states (B, T+1, *state) or None (``keep_states=False``);
+    spread (B, T) the ensemble members' spread u_t at each step, zero where masked.
     """
 
     actions: jax.Array
@@ -61,6 +65,7 @@ class Dream(NamedTuple):
     mask: jax.Array
     goal: jax.Array
     states: jax.Array | None
+    spread: jax.Array | None = None
 
     @property
     def returns(self):
@@ -69,12 +74,14 @@ class Dream(NamedTuple):
 
 
 def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizon: int = 30,
-            task: str = "approach", actions=None, terminate: bool = True, keep_states: bool = False) -> Dream:
+            task: str = "approach", actions=None, terminate: bool = True, keep_states: bool = False,
+            penalty: float = 0.0) -> Dream:
     """Dream B trajectories from s0 (B, *state).
 
     ``policy(policy_params, key, s) -> (actions (B, 3) physical, u (B, 3))``; or
     ``actions`` (B, T, 3) to run open loop (then ``policy`` may be None and T is
-    taken from ``actions``). ``terminate=False`` runs all T steps regardless of H.
+    taken from ``actions``). ``terminate=False`` runs all T steps regardless of H;
+    ``penalty`` lambda subtracts lambda u_t from every step's reward.
     """
     check_task(task)
     b = s0.shape[0]
@@ -94,22 +101,22 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
             a, u = policy(policy_params, k, s)
         else:
             a, u = given, jnp.zeros_like(given)
-        s_next, g = model.dream_step(params, s, a)
+        s_next, g, u_t = model.dream_step(params, s, a)
         hit = g > GOAL_THRESHOLD
         m = alive.astype(jnp.float32)
-        r = reward(task, hit, a) * m
+        r = (reward(task, hit, a) - penalty * u_t) * m
         alive_next = alive & ~hit if terminate else alive
         keep = alive.reshape((b,) + (1,) * (s.ndim - 1))
         s_next = jnp.where(keep, s_next, s)
-        out = (a, u, r, m, g, s_next if keep_states else None)
+        out = (a, u, r, m, g, s_next if keep_states else None, u_t * m)
         return (s_next, alive_next), out
 
-    _, (a, u, r, m, g, states) = jax.lax.scan(step, (s0, alive0), (keys, xs))
+    _, (a, u, r, m, g, states, spread) = jax.lax.scan(step, (s0, alive0), (keys, xs))
     t_first = lambda x: None if x is None else jnp.swapaxes(x, 0, 1)
     goal = jnp.concatenate([g0[:, None], t_first(g)], axis=1)
     if keep_states:
         states = jnp.concatenate([s0[:, None], t_first(states)], axis=1)
-    return Dream(t_first(a), t_first(u), t_first(r), t_first(m), goal, states)
+    return Dream(t_first(a), t_first(u), t_first(r), t_first(m), goal, states, t_first(spread))
 
 
 def open_loop(model: DreamingModel, params, s0, actions):

@@ -65,6 +65,8 @@ class TrainConfig:
     rollout_steps: int = 1  # k > 1: also train f and R on k-step open-loop predictions (beyond the paper)
     goal_shapes_dream: bool = False  # True: R's loss on predicted states also trains f and Enc (beyond the paper)
     target_weight: float = 0.0  # w > 0: target pixels count 1 + w times in the reconstructions (beyond the paper)
+    bootstrap: bool = False  # model.ensemble > 1: each member's transition sees its own resample (beyond the paper)
+    clip_norm: float = 0.0  # c > 0: clip each step's gradient to global norm c (beyond the paper)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +79,7 @@ class DreamConfig:
 
 DIVERGED = 1000.0  # a step loss this many times the first epoch's mean stops the run, as a NaN does
 INIT_STREAM = 2**31 - 1  # fold_in index of the initialisation key; epochs use 0, 1, ...
+BOOTSTRAP_STREAM = 3  # SeedSequence entry of the bootstrap counts
 
 
 class TrainingError(StageError):
@@ -99,19 +102,20 @@ def split_mask(images, target_weight: float):
     return x, 1.0 + target_weight * (images[..., 3:] > 0).astype(jnp.float32)
 
 
-def _weighted_bce(logit, label, pos_weight):
+def _weighted_bce(logit, label, pos_weight, w=1.0):
+    """Class-weighted logistic loss, each example weighed by ``w`` (broadcast to (B,))."""
     label = label.astype(jnp.float32)
-    return jnp.mean(pos_weight * label * jax.nn.softplus(-logit) + (1 - label) * jax.nn.softplus(logit))
+    return jnp.mean(w * (pos_weight * label * jax.nn.softplus(-logit) + (1 - label) * jax.nn.softplus(logit)))
 
 
-def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: bool = False):
+def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: bool = False, member_w=None):
     """Multi-step terms (``train.rollout_steps`` k > 1, beyond the paper's one-step
     Eq. 3): from the first predictions f (K, B, *state) (one per ensemble member),
     keep stepping open loop with a_t+1..t+k-1 and add, for each predicted state, its
     L2 distance to Enc(I_t+j) (held fixed) and the goal loss of R on it (labels
     goal_t+j), so that dreams stay on the encoder's states and R recognises goals in
-    dreamed states. Means over the k-1 steps and the members. ``shape``: see
-    :func:`member_goal_loss`."""
+    dreamed states. Means over the k-1 steps and the members. ``shape`` and
+    ``member_w``: see :func:`member_goal_loss`."""
     a_more, i_more, g_more = batch[4:]
     b, k1 = a_more.shape[:2]
     x, _ = split_mask(i_more.reshape(b * k1, *i_more.shape[2:]), 0.0)
@@ -120,30 +124,36 @@ def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: boo
     def step(f, inp):
         a, target, label = inp
         f = model.step_members(params, f, a)
-        return f, (member_state_loss(f, target), member_goal_loss(model, params, f, label, pos_weight, shape))
+        return f, (member_state_loss(f, target, member_w),
+                   member_goal_loss(model, params, f, label, pos_weight, shape, member_w))
 
     _, (state, goal) = jax.lax.scan(step, f, (jnp.swapaxes(a_more, 0, 1), jnp.swapaxes(targets, 0, 1),
                                               jnp.swapaxes(g_more, 0, 1)))
     return state.mean(), goal.mean()
 
 
-def member_state_loss(f, target):
-    """Mean over members and batch of ||f_k - target||^2: f (K, B, *state)."""
-    return jnp.mean(jax.vmap(_sse, in_axes=(0, None))(f, target))
+def member_state_loss(f, target, member_w=None):
+    """Mean over members and batch of ||f_k - target||^2: f (K, B, *state); each
+    member's examples weighed by ``member_w`` (K, B) when given."""
+    sse = jax.vmap(_sse, in_axes=(0, None))(f, target)
+    return jnp.mean(sse if member_w is None else member_w * sse)
 
 
-def member_goal_loss(model: DreamingModel, params, f, label, pos_weight, shape: bool = False):
-    """R's loss on every member's prediction f (K, B, *state), averaged. The
+def member_goal_loss(model: DreamingModel, params, f, label, pos_weight, shape: bool = False, member_w=None):
+    """R's loss on every member's prediction f (K, B, *state), averaged (member k's
+    examples weighed by ``member_w`` (K, B) when given, :func:`bootstrap_counts`). The
     predictions are held fixed unless ``shape`` (``train.goal_shapes_dream``): then
     the loss also trains the transition and the encoder to keep in the dream what
     tells goals apart, as reward heads shape the latent in PlaNet and Dreamer."""
     logits = jax.vmap(lambda x: model.goal_logit(params, x))(f if shape else jax.lax.stop_gradient(f))
-    return jnp.mean(jax.vmap(_weighted_bce, in_axes=(0, None, None))(logits, label, pos_weight))
+    w = jnp.ones(logits.shape, jnp.float32) if member_w is None else member_w
+    return jnp.mean(jax.vmap(_weighted_bce, in_axes=(0, None, None, 0))(logits, label, pos_weight, w))
 
 
-def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_weight, target=None):
+def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_weight, target=None, member_w=None):
     """Eq. (4) plus the goal detector's loss. ``batch`` = (I_t, a_t, I_t+1, goal_t+1)
-    with uint8 images (B, S, S, 3). Returns (loss, named losses)."""
+    with uint8 images (B, S, S, 3); ``member_w`` (K, B) weighs each transition
+    member's examples (``train.bootstrap``). Returns (loss, named losses)."""
     i_t, a_t, i_t1, g_t1 = batch[:4]
     (x_t, w_t), (x_t1, w_t1) = split_mask(i_t, tc.target_weight), split_mask(i_t1, tc.target_weight)
     sg = jax.lax.stop_gradient
@@ -153,14 +163,14 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         mu1 = sg(mu1)
     if not model.cfg.has_decoder:  # standard_reward, imagenet, occupancy
         fk = model.step_members(params, model.tile(sg(mu)), a_t)
-        state = member_state_loss(fk, sg(mu1))
+        state = member_state_loss(fk, sg(mu1), member_w)
         goal = _weighted_bce(model.goal_logit(params, mu1), g_t1, pos_weight) + \
-            member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream)
+            member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
         loss = goal + tc.future_weight * state
         named = {"state": state, "goal": goal}
         if len(batch) > 4:
             named["rollout_state"], named["rollout_goal"] = rollout_terms(
-                model, params, fk, batch, pos_weight, tc.goal_shapes_dream)
+                model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w)
             loss = loss + tc.future_weight * named["rollout_state"] + named["rollout_goal"]
         return loss, {"loss": loss, **named}
     s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
@@ -179,14 +189,14 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     recon = jnp.mean(_sse(both[:b], x_t, w_t))
     future_recon = jnp.mean(_sse(both[b:], x_t1, w_t1))
     kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=tuple(range(1, mu.ndim))))  # Eq. (1)
-    state = member_state_loss(fk, mu1)
+    state = member_state_loss(fk, mu1, member_w)
     goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
-        member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream)
+        member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
     loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + goal
     named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
     if len(batch) > 4:
         named["rollout_state"], named["rollout_goal"] = rollout_terms(
-            model, params, fk, batch, pos_weight, tc.goal_shapes_dream)
+            model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w)
         loss = loss + tc.future_weight * named["rollout_state"] + named["rollout_goal"]
     return loss, {"loss": loss, **named}
 
@@ -221,17 +231,19 @@ def e2c_loss(model, tc, params, batch, images, posterior, pos_weight):
 
 
 def make_optimizer(tc: TrainConfig, steps_per_epoch: int):
-    """Adam with lr x lr_decay every lr_decay_every epochs (Appendix A)."""
+    """Adam with lr x lr_decay every lr_decay_every epochs (Appendix A), after clipping
+    the gradient's global norm to ``clip_norm`` when that is > 0."""
     schedule = optax.exponential_decay(tc.lr, tc.lr_decay_every * steps_per_epoch, tc.lr_decay, staircase=True)
-    return optax.adam(schedule), schedule
+    adam = optax.adam(schedule)
+    return (optax.chain(optax.clip_by_global_norm(tc.clip_norm), adam) if tc.clip_norm > 0 else adam), schedule
 
 
 def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
     """Jitted (train_step, eval_step)."""
 
-    def train_step(params, opt_state, key, batch, pos_weight, target):
+    def train_step(params, opt_state, key, batch, pos_weight, target, member_w=None):
         (_, metrics), grads = jax.value_and_grad(
-            lambda p: joint_loss(model, tc, p, key, batch, pos_weight, target), has_aux=True)(params)
+            lambda p: joint_loss(model, tc, p, key, batch, pos_weight, target, member_w), has_aux=True)(params)
         updates, opt_state = optimizer.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, metrics
 
@@ -337,19 +349,31 @@ def load_run(run: str):
 
 
 def _batches(rec: data.Recording, cfg: DreamConfig, epoch: int, drop_last: bool):
-    """(target, batch) pairs for one epoch. tsd: training batches (``drop_last``) hold
-    an equal share of every target, each decoded by its own decoder in one pass;
-    validation batches hold one target each."""
+    """(target, pair indices or None, batch) for one epoch. tsd: training batches
+    (``drop_last``) hold an equal share of every target, each decoded by its own
+    decoder in one pass; validation batches hold one target each."""
     seed = int(np.random.SeedSequence([cfg.seed, epoch]).generate_state(1)[0])
     k = cfg.train.rollout_steps
     if cfg.model.variant == "tsd" and drop_last:
         n_targets = len(np.unique(rec.target_id[rec.target_id >= 0]))
-        yield from rec.grouped_batches(max(1, cfg.train.batch // n_targets), seed=seed, k=k)
+        for t, b in rec.grouped_batches(max(1, cfg.train.batch // n_targets), seed=seed, k=k):
+            yield t, None, b
     elif cfg.model.variant == "tsd":
-        yield from rec.target_batches(cfg.train.batch, seed=seed, drop_last=drop_last, k=k)
+        for t, b in rec.target_batches(cfg.train.batch, seed=seed, drop_last=drop_last, k=k):
+            yield t, None, b
     else:
-        for b in rec.batches(cfg.train.batch, seed=seed, drop_last=drop_last, k=k):
-            yield 0, b
+        for idx in rec.batch_indices(cfg.train.batch, seed=seed, drop_last=drop_last, k=k):
+            yield 0, idx, rec.pairs(idx, k)
+
+
+def bootstrap_counts(cfg: DreamConfig, num_pairs: int) -> np.ndarray:
+    """``train.bootstrap``: how often each ensemble member draws each training pair in
+    its bootstrap resample (Efron 1979), (K, num_pairs) float32, Poisson(1) counts
+    fixed by the seed. A member's transition and goal losses weigh a pair by its
+    count, so members fit different resamples and disagree most where the data are
+    thin (bootstrapped ensembles, Osband et al. 2016; Chua et al. 2018)."""
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, BOOTSTRAP_STREAM]))
+    return rng.poisson(1.0, (cfg.model.ensemble, num_pairs)).astype(np.float32)
 
 
 def _mean(ms):
@@ -361,11 +385,16 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     size = rec.image_size
     if cfg.train.rollout_steps < 1:
         raise TrainingError(f"train.rollout_steps must be >= 1, got {cfg.train.rollout_steps}")
+    if cfg.train.clip_norm < 0:
+        raise TrainingError(f"train.clip_norm must be >= 0 (0: no clipping), got {cfg.train.clip_norm}")
     if cfg.train.target_weight < 0:
         raise TrainingError(f"train.target_weight must be >= 0, got {cfg.train.target_weight}")
     if cfg.train.target_weight and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
         raise TrainingError(f"train.target_weight weighs reconstructions; model.variant={cfg.model.variant} "
                             f"has none it applies to")
+    if cfg.train.bootstrap and (cfg.model.ensemble < 2 or cfg.model.variant == "tsd"):
+        raise TrainingError(f"train.bootstrap resamples the data per transition member: it needs model.ensemble "
+                            f">= 2 (got {cfg.model.ensemble}) and a variant other than tsd (got {cfg.model.variant})")
     if cfg.train.rollout_steps > 1 and cfg.model.variant == "e2c":
         raise TrainingError("train.rollout_steps > 1 is not implemented for the e2c variant (its loss is E2C's bound)")
     if size[0] != size[1]:
@@ -430,6 +459,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
     cfg = prepare(cfg, rec)
     model = DreamingModel(cfg.model)
     steps_per_epoch = sum(1 for _ in _batches(train_rec, cfg, 0, drop_last=True))
+    counts = jnp.asarray(bootstrap_counts(cfg, train_rec.num_pairs)) if cfg.train.bootstrap else None
     optimizer, schedule = make_optimizer(cfg.train, steps_per_epoch)
     train_step, eval_step = make_steps(model, cfg.train, optimizer)
     key = make_key(cfg.seed)
@@ -459,9 +489,10 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
         first = history[0]["train"]["loss"] if history else math.inf  # the divergence guard's yardstick
         bar = tqdm(_batches(train_rec, cfg, epoch, drop_last=True), total=steps_per_epoch, disable=not progress,
                    desc=f"epoch {epoch + 1}/{cfg.train.epochs}", unit="batch", dynamic_ncols=True)
-        for step, (target, batch) in enumerate(bar):
+        for step, (target, idx, batch) in enumerate(bar):
             k = jax.random.fold_in(jax.random.fold_in(key, epoch), step)
-            params_new, opt_state_new, m = train_step(params, opt_state, k, batch, pos_weight, target)
+            member_w = None if counts is None else counts[:, idx]
+            params_new, opt_state_new, m = train_step(params, opt_state, k, batch, pos_weight, target, member_w)
             m = {name: float(v) for name, v in m.items()}
             if not math.isfinite(m["loss"]) or m["loss"] > DIVERGED * abs(first):
                 bar.close()
@@ -477,7 +508,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
             bar.set_postfix({n: f"{v:.3g}" for n, v in m.items()}, refresh=False)
         train_s = time.perf_counter() - t0
         val = [eval_step(params, jax.random.fold_in(key, 10**6 + i), b, pos_weight, t)
-               for i, (t, b) in enumerate(_batches(val_rec, cfg, 0, drop_last=False))] if val_rec.num_pairs else []
+               for i, (t, _, b) in enumerate(_batches(val_rec, cfg, 0, drop_last=False))] if val_rec.num_pairs else []
         entry = {"epoch": epoch + 1, "lr": float(schedule((epoch + 1) * steps_per_epoch - 1)),
                  "train": _mean(ms), "val": _mean([{n: float(v) for n, v in m.items()} for m in val]),
                  "train_s": train_s, "pairs_per_s": n_pairs / train_s}

@@ -116,8 +116,9 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
     """Can the dream tell the right behaviour from the wrong one? From every start frame
     of ``rec``, dream two open-loop approach plans, constant forward and the oracle
     turn-then-drive of :func:`oracle_actions`, and report for each its mean dreamed
-    return, its dreamed goal rate and its real success by dead reckoning, stopping
-    where the dream's H fires. Real success of the oracle is near 1 on any model; a
+    return, its dreamed goal rate, its mean ensemble spread per dreamed step (0 for a
+    single model) and its real success by dead reckoning, stopping where the dream's
+    H fires. Real success of the oracle is near 1 on any model; a
     dream that policies can learn from must also give it the higher return
     (``oracle_margin`` > 0, in reward units).
 
@@ -140,6 +141,7 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
                                radii[rec.target_id[f]])["success"] for n, f in enumerate(frames)]
         out[name] = {"dream_return": float(d.returns.mean()),
                      "dream_goal_rate": float(np.mean((np.asarray(d.goal[:, 1:]) > R.GOAL_THRESHOLD).any(axis=1))),
+                     "dream_spread": float(np.sum(d.spread) / max(mask.sum(), 1.0)),
                      "real_success": float(np.mean(success))}
         if world is not None:
             fired = []

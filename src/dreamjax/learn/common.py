@@ -66,7 +66,9 @@ class MPCConfig:
 class LearnConfig:
     """``python -m dreamjax learn``: ``model`` is a train-model run folder; ``starts``
     random / real / combined (a fraction ``mix`` of random starts; Table III);
-    ``hidden`` the actor's and critic's hidden width (the paper does not give it)."""
+    ``hidden`` the actor's and critic's hidden width (the paper does not give it);
+    ``penalty`` lambda, with an ensemble model, the uncertainty penalty of the dreamed
+    rewards of REINFORCE, actor-critic and CMA-ES (``dream.rollout``; beyond the paper)."""
 
     model: str = ""
     algo: str = "actor-critic"
@@ -75,6 +77,7 @@ class LearnConfig:
     mix: float = 0.5
     seed: int = 0
     hidden: int = 32
+    penalty: float = 0.0
     rl: RLConfig = RLConfig()
     cmaes: CMAESConfig = CMAESConfig()
     mpc: MPCConfig = MPCConfig()
@@ -85,6 +88,8 @@ class LearnConfig:
         R.check_task(self.task)
         if self.starts not in R.STARTS:
             raise ValueError(f"starts must be one of {R.STARTS}, got {self.starts!r}")
+        if not self.penalty >= 0.0:
+            raise ValueError(f"penalty must be >= 0, got {self.penalty}")
         if not 0.0 <= self.mix <= 1.0:
             raise ValueError(f"mix must be in [0, 1], got {self.mix}")
         if self.cmaes.form not in ("auto", "sep", "full"):
@@ -118,9 +123,11 @@ class Learner(NamedTuple):
 
 
 def dream_metrics(d: R.Dream) -> dict:
-    """Mean return, goal rate (fraction of trajectories that reach H > 0.5) and length."""
+    """Mean return, goal rate (fraction of trajectories that reach H > 0.5), length and
+    the ensemble members' mean spread per step taken (0 for a single model)."""
     hit = (d.goal[:, 1:] > R.GOAL_THRESHOLD) & (d.mask > 0)
-    return {"return": d.returns.mean(), "goal_rate": hit.any(axis=1).mean(), "length": d.mask.sum(axis=1).mean()}
+    return {"return": d.returns.mean(), "goal_rate": hit.any(axis=1).mean(), "length": d.mask.sum(axis=1).mean(),
+            "spread": d.spread.sum() / jnp.maximum(d.mask.sum(), 1.0)}
 
 
 def returns_to_go(rewards, gamma: float):
@@ -147,7 +154,7 @@ def gradient_learner(model, mparams, cfg: LearnConfig, loss_fn, critic: bool) ->
 
     def update(key, state, s0):
         d = R.rollout(model, mparams, P.sample, state["params"]["actor"], key, s0, rl.horizon, cfg.task,
-                      keep_states=True)
+                      keep_states=True, penalty=cfg.penalty)
         (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"], d, rl.gamma)
         updates, opt_state = opt.update(grads, state["opt_state"], state["params"])
         params = optax.apply_updates(state["params"], updates)

@@ -80,6 +80,9 @@ def learn(out: str, cfg: LearnConfig, resume: bool = False, progress: bool = Tru
     if not cfg.model:
         raise LearnError("--model (a train-model run folder) is required")
     model, mparams, mcfg = train.load_run(cfg.model)
+    if cfg.penalty and mcfg.model.ensemble < 2:
+        raise LearnError(f"penalty={cfg.penalty} weighs the disagreement of a transition ensemble, but {cfg.model} "
+                         f"has model.ensemble={mcfg.model.ensemble}; train one with --set model.ensemble=5")
     if resume and os.path.exists(cfg_path):
         saved = C.from_dict(LearnConfig, train.read_json(cfg_path)["config"])
         if saved != cfg:

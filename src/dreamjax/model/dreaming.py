@@ -17,12 +17,14 @@ Choices where the paper is silent, each a config field:
 * the encoder's second head outputs log sigma^2 (unconstrained), sigma = exp(h / 2).
 
 Beyond the paper, ``ensemble`` K > 1 trains K transitions from different
-initialisations on the same batches (their parameters gain a leading member axis).
-A dream then steps with the members' mean, and counts a goal only where H fires on
-every member's prediction (:meth:`DreamingModel.dream_step`): a policy cannot collect
-the goal reward in states the members disagree about, which is where a single model
-is most easily exploited (the pessimism of offline model-based RL, e.g. MOReL,
-Kidambi et al. 2020).
+initialisations (their parameters gain a leading member axis), on the same batches
+or, with ``train.bootstrap``, each on its own bootstrap resample. A dream then steps
+with the members' mean, and counts a goal only where H fires on every member's
+prediction (:meth:`DreamingModel.dream_step`): a policy cannot collect the goal
+reward in states the members disagree about, which is where a single model is most
+easily exploited (the pessimism of offline model-based RL, e.g. MOReL, Kidambi et
+al. 2020). The members' spread is also returned, for the learners' optional
+uncertainty penalty (MOPO, Yu et al. 2020).
 """
 
 from __future__ import annotations
@@ -51,7 +53,8 @@ class ModelConfig:
     Control, Watter et al. 2015: a vector latent with locally linear dynamics),
     occupancy (a fixed object-occupancy grid from segmentation masks, standing in for
     the paper's SSD detector, Table VIII; see :func:`occupancy_images`). ``grid``: representation size (Table X);
-    ``image_size``: input size (Table IX); ``action_rep``: Table XII."""
+    ``image_size``: input size (Table IX); ``action_rep``: Table XII;
+    ``transition_channels``: the widths of F's first three layers (Appendix A)."""
 
     variant: str = "conv"
     image_size: int = 64
@@ -60,6 +63,7 @@ class ModelConfig:
     latent_dim: int = 1024
     encoder_channels: tuple[int, ...] = (32, 64, 128, 256)
     decoder_channels: tuple[int, ...] = (256, 128, 64, 32, 3)
+    transition_channels: tuple[int, int, int] = (512, 512, 256)
     action_rep: str = "conv"
     transition_out: str = "linear"
     num_targets: int = 1
@@ -74,6 +78,8 @@ class ModelConfig:
             raise ValueError(f"model.action_rep must be one of {ACTION_REPS}, got {self.action_rep!r}")
         if self.transition_out not in ("linear", "leaky_relu"):
             raise ValueError(f"model.transition_out must be 'linear' or 'leaky_relu', got {self.transition_out!r}")
+        if len(self.transition_channels) != 3 or min(self.transition_channels) < 1:
+            raise ValueError(f"model.transition_channels must be three widths >= 1, got {self.transition_channels}")
         if self.ensemble < 1 or (self.ensemble > 1 and self.variant == "e2c"):
             raise ValueError(f"model.ensemble must be >= 1 (and 1 for e2c), got {self.ensemble}")
         encoder_plan(self)  # raises on sizes that do not fit
@@ -209,9 +215,10 @@ class Transition(nn.Module):
                 g = leaky_relu(Conv(32, 3, padding="SAME", fast=cfg.fast, name="action_conv_0")(g))
                 g = leaky_relu(Conv(64, 1, fast=cfg.fast, name="action_conv_1")(g))
         h = jnp.concatenate([s, g], axis=-1)
-        h = leaky_relu(Conv(512, 3, padding="SAME", fast=cfg.fast, name="conv_0")(h))
-        h = leaky_relu(Conv(512, 1, fast=cfg.fast, name="conv_1")(h))
-        h = leaky_relu(Conv(256, 3, padding="SAME", fast=cfg.fast, name="conv_2")(h))
+        w0, w1, w2 = cfg.transition_channels
+        h = leaky_relu(Conv(w0, 3, padding="SAME", fast=cfg.fast, name="conv_0")(h))
+        h = leaky_relu(Conv(w1, 1, fast=cfg.fast, name="conv_1")(h))
+        h = leaky_relu(Conv(w2, 3, padding="SAME", fast=cfg.fast, name="conv_2")(h))
         out = Conv(s.shape[-1], 1, fast=cfg.fast, name="conv_3")(h)
         return leaky_relu(out) if cfg.transition_out == "leaky_relu" else out
 
@@ -356,14 +363,18 @@ class DreamingModel:
         return jax.vmap(lambda p, sk: self.transition.apply({"params": p}, sk, a))(params["transition"], s)
 
     def dream_step(self, params, s, a):
-        """One dreamed step: (next state (B, *state), its goal probability (B,)).
-        With an ensemble the next state is the members' mean and the goal probability
-        the smallest H over the members' predictions, so a goal needs them all."""
+        """One dreamed step: (next state (B, *state), its goal probability (B,), the
+        members' spread (B,)). With an ensemble the next state is the members' mean
+        f_bar, the goal probability the smallest H over the members' predictions (a
+        goal needs them all), and the spread sqrt(mean_k ||f_k - f_bar||^2); a single
+        model's spread is 0."""
         if self.cfg.ensemble == 1:
             nxt = self.step(params, s, a)
-            return nxt, self.goal_prob(params, nxt)
+            return nxt, self.goal_prob(params, nxt), jnp.zeros(s.shape[:1], nxt.dtype)
         f = self.step_members(params, self.tile(s), a)
-        return f.mean(axis=0), jax.vmap(lambda x: self.goal_prob(params, x))(f).min(axis=0)
+        mean = f.mean(axis=0)
+        spread = jnp.sqrt(jnp.mean(jnp.sum((f - mean) ** 2, axis=tuple(range(2, f.ndim))), axis=0))
+        return mean, jax.vmap(lambda x: self.goal_prob(params, x))(f).min(axis=0), spread
 
     def step_e2c(self, params, s, a):
         """E2C: (next mean, (v, r)) where A = I + v r^T, for the KL of its loss."""
