@@ -68,6 +68,11 @@ class Dream(NamedTuple):
     spread: jax.Array | None = None
 
     @property
+    def spread_per_step(self):
+        """The members' mean spread over all the steps taken (0 for a single model)."""
+        return self.spread.sum() / jnp.maximum(self.mask.sum(), 1.0)
+
+    @property
     def returns(self):
         """Undiscounted return per trajectory (..., B)."""
         return self.rewards.sum(axis=-1)

@@ -136,7 +136,7 @@ def member_state_loss(f, target, member_w=None):
     """Mean over members and batch of ||f_k - target||^2: f (K, B, *state); each
     member's examples weighed by ``member_w`` (K, B) when given."""
     sse = jax.vmap(_sse, in_axes=(0, None))(f, target)
-    return jnp.mean(sse if member_w is None else member_w * sse)
+    return jnp.mean((1.0 if member_w is None else member_w) * sse)
 
 
 def member_goal_loss(model: DreamingModel, params, f, label, pos_weight, shape: bool = False, member_w=None):
@@ -146,8 +146,7 @@ def member_goal_loss(model: DreamingModel, params, f, label, pos_weight, shape: 
     the loss also trains the transition and the encoder to keep in the dream what
     tells goals apart, as reward heads shape the latent in PlaNet and Dreamer."""
     logits = jax.vmap(lambda x: model.goal_logit(params, x))(f if shape else jax.lax.stop_gradient(f))
-    w = jnp.ones(logits.shape, jnp.float32) if member_w is None else member_w
-    return jnp.mean(jax.vmap(_weighted_bce, in_axes=(0, None, None, 0))(logits, label, pos_weight, w))
+    return _weighted_bce(logits, label, pos_weight, 1.0 if member_w is None else member_w)  # (K, B), label (B,)
 
 
 def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_weight, target=None, member_w=None):

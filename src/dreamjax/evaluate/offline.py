@@ -141,7 +141,7 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
                                radii[rec.target_id[f]])["success"] for n, f in enumerate(frames)]
         out[name] = {"dream_return": float(d.returns.mean()),
                      "dream_goal_rate": float(np.mean((np.asarray(d.goal[:, 1:]) > R.GOAL_THRESHOLD).any(axis=1))),
-                     "dream_spread": float(np.sum(d.spread) / max(mask.sum(), 1.0)),
+                     "dream_spread": float(d.spread_per_step),
                      "real_success": float(np.mean(success))}
         if world is not None:
             fired = []

@@ -127,7 +127,7 @@ def dream_metrics(d: R.Dream) -> dict:
     the ensemble members' mean spread per step taken (0 for a single model)."""
     hit = (d.goal[:, 1:] > R.GOAL_THRESHOLD) & (d.mask > 0)
     return {"return": d.returns.mean(), "goal_rate": hit.any(axis=1).mean(), "length": d.mask.sum(axis=1).mean(),
-            "spread": d.spread.sum() / jnp.maximum(d.mask.sum(), 1.0)}
+            "spread": d.spread_per_step}
 
 
 def returns_to_go(rewards, gamma: float):
