@@ -70,9 +70,10 @@ def test_evaluate_model_compares_the_dreamed_plans(tiny_run, eval_recording, tmp
     out = str(tmp_path / "m.json")
     assert main(["evaluate-model", "--model", tiny_run, "--plans", eval_recording, "--json", out]) == 0
     printed = capsys.readouterr().out
-    assert "oracle margin" in printed and "bearing probe: R^2" in printed
+    assert "oracle margin" in printed and "bearing probe: R^2" in printed and "turn sweep" in printed
     plans = json.load(open(out))["plans"]
-    assert plans["data"] == eval_recording and set(plans) >= {"constant", "oracle", "oracle_margin", "starts"}
+    assert plans["data"] == eval_recording
+    assert set(plans) >= {"constant", "oracle", "oracle_margin", "starts", "turn_sweep"}
     probe = plans["bearing_probe"]
     assert probe["fit_starts"] > 0 and probe["test_starts"] == plans["starts"] and 0 <= probe["sign_accuracy"] <= 1
     assert main(["evaluate-model", "--model", tiny_run, "--plans", str(tmp_path / "none")]) == 2

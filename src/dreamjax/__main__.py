@@ -101,6 +101,11 @@ def cmd_evaluate_model(args):
                   f"{r['dream_goal_rate']:.2f}{seen}{spread}, real success {100 * r['real_success']:.0f}%")
         print(f"{'oracle margin':>15}: {plans['oracle_margin']:.2f}  ({plans['starts']} starts of {args.plans}; "
               f"> 0 when the dream rewards turning to the target over driving straight)")
+        sweep = plans["turn_sweep"]
+        print(f"{'turn sweep':>15}: the dream's pick of turn-then-drive ({len(sweep['alphas_deg'])} turns) succeeds "
+              f"{100 * sweep['pick_real_success']:.0f}% (straight {100 * sweep['straight_real_success']:.0f}%, best "
+              f"in hindsight {100 * sweep['best_real_success']:.0f}%); picked turn vs bearing r = "
+              f"{sweep['pick_bearing_corr']:.2f}")
         try:
             probe = offline.bearing_probe(model, params, rec, plan_rec)
         except StageError as e:

@@ -7,6 +7,7 @@ import pytest
 
 from dreamjax import data
 from dreamjax.errors import StageError
+from dreamjax.dream import rollout as R
 from dreamjax.evaluate import common, offline
 from dreamjax.learn import run
 from dreamjax.world import office
@@ -107,7 +108,46 @@ def test_plan_check_compares_the_dreamed_plans(constant, eval_recording):
         assert -30.0 <= out[name]["dream_return"] <= 100.0
         assert 0.0 <= out[name]["real_view_goal_rate"] <= 1.0
         assert out[name]["dream_spread"] == 0.0  # a single model's members cannot disagree
+    sweep = out["turn_sweep"]
+    assert 0.0 <= sweep["straight_real_success"] <= sweep["best_real_success"] <= 1.0
+    assert 0.0 <= sweep["pick_real_success"] <= sweep["best_real_success"]
     assert out == offline.plan_check(model, mparams, rec)
+
+
+def _fake_dream(score):
+    """A stand-in for rollout.rollout whose dreamed return is score(alpha (N,), start n (N,))."""
+    def fake(model, mparams, policy, pparams, key, s0, horizon=30, actions=None, **kw):
+        alpha, n = np.asarray(actions)[:, 0, 0], np.arange(len(actions))
+        rewards = np.zeros(actions.shape[:2], np.float32)
+        rewards[:, 0] = score(alpha, n)
+        return R.Dream(actions, actions, jnp.asarray(rewards), jnp.ones(actions.shape[:2]),
+                       jnp.zeros((len(actions), actions.shape[1] + 1)), None, jnp.zeros(actions.shape[:2]))
+    return fake
+
+
+def test_turn_sweep_follows_the_dreams_preference(constant, eval_recording, monkeypatch):
+    """A dream that scores each turn by its distance from the true bearing picks turns
+    that follow the bearing and succeeds at least as often as driving straight; a dream
+    that always prefers the hardest left turn picks it everywhere (no correlation)."""
+    _, model, mparams, _, _ = constant
+    rec = data.load(eval_recording)
+    frames = offline.start_frames(rec)
+    bearing = np.degrees([office.bearing(rec.poses[f], rec.target_xy[f]) for f in frames])
+    s0 = model.state(mparams, jnp.asarray(rec.images[frames]))
+    alphas = (-30, -15, 0, 15, 30)
+    monkeypatch.setattr(offline.R, "rollout", _fake_dream(lambda a, n: -np.abs(a - bearing[n])))
+    right = offline.turn_sweep(model, mparams, rec, s0, frames, alphas)
+    nearest = np.asarray(alphas)[np.abs(np.asarray(alphas)[:, None] - bearing[None]).argmin(0)]
+    assert right["pick_bearing_corr"] == pytest.approx(np.corrcoef(nearest, bearing)[0, 1])
+    assert right["pick_bearing_corr"] > 0.5
+    assert right["straight_real_success"] <= right["pick_real_success"] <= right["best_real_success"]
+    monkeypatch.setattr(offline.R, "rollout", _fake_dream(lambda a, n: -a))
+    left = offline.turn_sweep(model, mparams, rec, s0, frames, alphas)
+    assert left["pick_bearing_corr"] == 0.0
+    radii = offline.target_radii(rec)
+    hard_left = [offline.dead_reckon("approach", rec.poses[f], offline.turn_plans(1, -30.0)[0], np.ones(30),
+                                     rec.target_xy[f], radii[rec.target_id[f]])["success"] for f in frames]
+    assert left["pick_real_success"] == pytest.approx(np.mean(hard_left))
 
 
 def test_plan_check_applies_h_to_the_real_views(constant, eval_recording):

@@ -112,7 +112,44 @@ def oracle_actions(rec: data.Recording, frames, horizon: int = common.HORIZON) -
     return plans
 
 
-def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZON) -> dict:
+def turn_plans(n: int, alpha_deg: float, horizon: int = common.HORIZON) -> np.ndarray:
+    """(n, T, 3): turn ``alpha_deg`` in place, then drive straight at full speed."""
+    plans = np.tile(A.FORWARD, (n, horizon, 1))
+    plans[:, 0] = (alpha_deg, 0.0, 0.0)
+    return plans
+
+
+def turn_sweep(model, mparams, rec: data.Recording, s0, frames, alphas, horizon: int = common.HORIZON) -> dict:
+    """Does the dream know which way to turn? From each start state s0 (N, *state),
+    dream every plan of the one-parameter family :func:`turn_plans` (alpha in
+    ``alphas``, degrees) and let the dream pick, per start, the alpha of highest
+    dreamed return (ties, such as no goal on any plan, go to the plan whose H came
+    nearest to firing). Reports the real success of the dream's picks (dead-reckoned,
+    stopping where the dream's H fires), of the best plan of the family in hindsight,
+    of alpha = 0, and the correlation of the picked alpha with the true bearing: a
+    dream a learner can use picks turns that follow the bearing (correlation near 1)."""
+    radii = target_radii(rec)
+    score, success = [], []
+    for alpha in alphas:
+        plans = turn_plans(len(frames), alpha, horizon)
+        d = R.rollout(model, mparams, None, None, make_key(0), s0, actions=jnp.asarray(plans))
+        score.append(np.asarray(d.returns) + np.asarray(d.goal[:, 1:]).max(axis=1))  # H < 1 breaks ties only
+        mask = np.asarray(d.mask)
+        success.append([dead_reckon("approach", rec.poses[f], plans[n], mask[n], rec.target_xy[f],
+                                    radii[rec.target_id[f]])["success"] for n, f in enumerate(frames)])
+    score, success, alphas = np.asarray(score), np.asarray(success), np.asarray(alphas, np.float64)
+    pick = score.argmax(axis=0)
+    bearing = np.degrees([office.bearing(rec.poses[f], rec.target_xy[f]) for f in frames])
+    corr = np.corrcoef(alphas[pick], bearing)[0, 1] if np.std(alphas[pick]) > 0 else 0.0
+    straight = int(np.argmin(np.abs(alphas)))
+    return {"alphas_deg": alphas.tolist(), "pick_real_success": float(success[pick, np.arange(len(frames))].mean()),
+            "best_real_success": float(success.max(axis=0).mean()),
+            "straight_real_success": float(success[straight].mean()),
+            "pick_bearing_corr": float(corr)}
+
+
+def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZON,
+               alphas=tuple(range(-30, 31, 5))) -> dict:
     """Can the dream tell the right behaviour from the wrong one? From every start frame
     of ``rec``, dream two open-loop approach plans, constant forward and the oracle
     turn-then-drive of :func:`oracle_actions`, and report for each its mean dreamed
@@ -126,7 +163,10 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
     often H fires on Enc of the frames the world renders along the unstopped plan,
     i.e. what the dream would say with a perfect transition. High for the oracle
     there but not in the dream: the transition loses the way; low in both: the
-    state or R does not see the goal."""
+    state or R does not see the goal.
+
+    ``turn_sweep`` adds the dream's own choice among turn-then-drive plans
+    (:func:`turn_sweep` over ``alphas``)."""
     frames = start_frames(rec)
     radii = target_radii(rec)
     s0 = model.state(mparams, jnp.asarray(rec.images[frames]))
@@ -153,6 +193,7 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
             out[name]["real_view_goal_rate"] = float(np.mean(fired))
     if world is not None:
         world.close()
+    out["turn_sweep"] = turn_sweep(model, mparams, rec, s0, frames, alphas, horizon)
     out["oracle_margin"] = out["oracle"]["dream_return"] - out["constant"]["dream_return"]
     return out
 
