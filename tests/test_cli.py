@@ -68,8 +68,12 @@ def test_evaluate_model_and_dream_on_a_trained_run(tiny_run, tmp_path, capsys):
 
 def test_evaluate_model_compares_the_dreamed_plans(tiny_run, eval_recording, tmp_path, capsys):
     out = str(tmp_path / "m.json")
-    assert main(["evaluate-model", "--model", tiny_run, "--plans", eval_recording, "--json", out]) == 0
+    png = str(tmp_path / "turns.png")
+    assert main(["evaluate-model", "--model", tiny_run, "--plans", eval_recording, "--json", out,
+                 "--plans-picture", png]) == 0
     printed = capsys.readouterr().out
+    img = cv2.imread(png)
+    assert img.shape[0] > 3 * 2 * 2 * 32 and img.shape[1] > 13 * 32  # 3 starts x 2 turns x (real, dream), 13 steps
     assert "oracle margin" in printed and "bearing probe: R^2" in printed and "turn sweep" in printed
     plans = json.load(open(out))["plans"]
     assert plans["data"] == eval_recording
@@ -78,6 +82,8 @@ def test_evaluate_model_compares_the_dreamed_plans(tiny_run, eval_recording, tmp
     assert probe["fit_starts"] > 0 and probe["test_starts"] == plans["starts"] and 0 <= probe["sign_accuracy"] <= 1
     assert main(["evaluate-model", "--model", tiny_run, "--plans", str(tmp_path / "none")]) == 2
     assert "not found" in capsys.readouterr().err
+    assert main(["evaluate-model", "--model", tiny_run, "--plans-picture", png]) == 2
+    assert "give --plans" in capsys.readouterr().err
 
 
 def test_train_model_cli_errors(tmp_path, capsys):

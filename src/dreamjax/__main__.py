@@ -75,6 +75,8 @@ def cmd_evaluate_model(args):
     from dreamjax import data
     from dreamjax.dream import metrics, train
 
+    if args.plans_picture and not args.plans:
+        raise ValueError("--plans-picture draws the --plans check: give --plans DATA too")
     model, params, cfg = train.load_run(args.model)
     root = args.data or cfg.data
     rec = train.model_inputs(data.load(root), cfg.model)
@@ -106,6 +108,11 @@ def cmd_evaluate_model(args):
               f"{100 * sweep['pick_real_success']:.0f}% (straight {100 * sweep['straight_real_success']:.0f}%, best "
               f"in hindsight {100 * sweep['best_real_success']:.0f}%); picked turn vs bearing r = "
               f"{sweep['pick_bearing_corr']:.2f}")
+        if args.plans_picture:
+            from dreamjax import draw
+
+            draw.save(args.plans_picture, offline.turn_picture(model, params, plan_rec))
+            print(f"wrote {args.plans_picture}")
         try:
             probe = offline.bearing_probe(model, params, rec, plan_rec)
         except StageError as e:
@@ -308,6 +315,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plans", metavar="DATA", help="also dream the constant-forward and the oracle "
                    "turn-then-drive approach plans from this recording's starts (poses needed, e.g. "
                    "data/office_eval) and compare their dreamed returns")
+    p.add_argument("--plans-picture", metavar="PNG", help="with --plans: draw, for the starts whose target lies "
+                   "furthest aside, the dream of turning toward the target and of turning away, each above the "
+                   "real views along the plan")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_evaluate_model)
 

@@ -251,6 +251,29 @@ def render_views(world, target_id, target_xy, poses) -> np.ndarray:
     return np.stack(views)
 
 
+def _real_and_dream_rows(world, decode, target_id, target_xy, radius, poses, states, goal) -> list:
+    """Frame strips for one trajectory: the views rendered at ``poses`` (n, 3), labelled
+    with the goal gap, when ``world`` is not None, above the decoded dreamed ``states``
+    (n, *state), labelled with H (n,), when the model has a decoder."""
+    from dreamjax import draw
+
+    rows = []
+    if world is not None:
+        gaps = [office.goal_gap(p, target_xy, radius) for p in poses]
+        rows.append(draw.frame_strip(render_views(world, target_id, target_xy, poses),
+                                     labels=[f"gap {g:.2f}" for g in gaps]))
+    if decode is not None:
+        dec = (np.clip(np.asarray(decode(states)), 0, 1) * 255).round().astype(np.uint8)
+        rows.append(draw.frame_strip(dec, labels=[f"H {x:.2f}" for x in goal]))
+    return rows
+
+
+def _decoder(model, mparams):
+    if model.decoder is None:
+        return None
+    return jax.jit(lambda s: model.decode(mparams, s, 0 if model.cfg.variant == "tsd" else None))
+
+
 def dream_vs_real(model, mparams, rec: data.Recording, result: dict, kept: dict, steps: int = 10) -> np.ndarray:
     """Pairs of rows for the first trials: what the robot would see at its dead-reckoned
     poses (rendered in the office, for the office's own recordings without the pipe; the
@@ -258,23 +281,50 @@ def dream_vs_real(model, mparams, rec: data.Recording, result: dict, kept: dict,
     on, each labelled with H(s). Where the rows part, the dream has left reality."""
     from dreamjax import draw
 
-    world = office_world(rec)
-    decode = jax.jit(lambda s: model.decode(mparams, s, 0 if model.cfg.variant == "tsd" else None))
+    world, decode = office_world(rec), _decoder(model, mparams)
     rows = []
     try:
         for r, states, goal in zip(result["per_trial"], kept["states"], kept["goal"]):
             n = min(r["steps"], steps - 1) + 1
-            labels = [f"H {x:.2f}" for x in goal[:n]]
-            if world is not None:
-                real = render_views(world, r["target_id"], r["target_xy"], r["poses"][:n])
-                gaps = [office.goal_gap(p, r["target_xy"], r["target_radius_m"]) for p in r["poses"][:n]]
-                rows.append(draw.frame_strip(real, labels=[f"gap {g:.2f}" for g in gaps]))
-            else:
+            if world is None:
                 rows.append(draw.frame_strip(rec.images[r["frame"]][None], labels=["start"]))
-            if model.decoder is not None:
-                dec = (np.clip(np.asarray(decode(states[:n])), 0, 1) * 255).round().astype(np.uint8)
-                rows.append(draw.frame_strip(dec, labels=labels))
+            rows += _real_and_dream_rows(world, decode, r["target_id"], r["target_xy"], r["target_radius_m"],
+                                         r["poses"][:n], states[:n], goal[:n])
     finally:
         if world is not None:
             world.close()
     return draw.title(draw.stack(rows), "real views at the dead-reckoned poses (gap m) above the dream (H)")
+
+
+def turn_picture(model, mparams, rec: data.Recording, starts: int = 3, alpha_deg: float = 25.0,
+                 steps: int = 12) -> np.ndarray:
+    """The BGR picture behind :func:`turn_sweep`: for the ``starts`` start frames whose
+    target lies furthest to one side, the plan that turns ``alpha_deg`` toward the
+    target and the one that turns as far away, each then driving straight, drawn as
+    the views along the plan (rendered in the office, as :func:`dream_vs_real`) above
+    its dream (H per step). A dream a learner can use shows the target growing and H
+    rising after the turn toward it, not after the turn away."""
+    from dreamjax import draw
+
+    frames = start_frames(rec)
+    radii = target_radii(rec)
+    bearing = np.degrees([office.bearing(rec.poses[f], rec.target_xy[f]) for f in frames])
+    world, decode = office_world(rec), _decoder(model, mparams)
+    sections = []
+    try:
+        for i in np.argsort(-np.abs(bearing), kind="stable")[:starts]:
+            f = frames[i]
+            s0 = model.state(mparams, jnp.asarray(rec.images[f : f + 1]))
+            for name, alpha in (("toward", np.sign(bearing[i]) * alpha_deg), ("away", -np.sign(bearing[i]) * alpha_deg)):
+                plan = turn_plans(1, alpha)
+                d = R.rollout(model, mparams, None, None, make_key(0), s0, actions=jnp.asarray(plan), keep_states=True)
+                poses = dead_reckon("approach", rec.poses[f], plan[0], np.ones(len(plan[0])), rec.target_xy[f],
+                                    radii[rec.target_id[f]])["poses"][:steps + 1]
+                rows = _real_and_dream_rows(world, decode, rec.target_id[f], rec.target_xy[f], radii[rec.target_id[f]],
+                                            poses, np.asarray(d.states[0, :steps + 1]), np.asarray(d.goal[0, :steps + 1]))
+                sections.append(draw.title(draw.stack(rows), f"frame {f}, target at {bearing[i]:+.0f} deg: turn {name} "
+                                           f"({alpha:+.0f} deg), then forward; dreamed return {float(d.returns[0]):.0f}"))
+    finally:
+        if world is not None:
+            world.close()
+    return draw.stack(sections)
