@@ -100,6 +100,19 @@ def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, tr
     return common.summarize(task, "offline", records), kept
 
 
+def start_bearings(rec: data.Recording, frames) -> np.ndarray:
+    """(N,) the target's bearing from the robot at each of ``frames``, radians (office.bearing)."""
+    return np.array([office.bearing(rec.poses[f], rec.target_xy[f]) for f in frames])
+
+
+def plan_success(rec: data.Recording, frames, plans, mask) -> np.ndarray:
+    """(N,) bool: does each approach plan (N, T, 3), taken for its ``mask`` (N, T)
+    steps from its start frame, end at the goal (dead reckoning)?"""
+    radii = target_radii(rec)
+    return np.array([dead_reckon("approach", rec.poses[f], plans[n], mask[n], rec.target_xy[f],
+                                 radii[rec.target_id[f]])["success"] for n, f in enumerate(frames)])
+
+
 def oracle_actions(rec: data.Recording, frames, horizon: int = common.HORIZON) -> np.ndarray:
     """The plan that solves approach on the known geometry, (N, T, 3): first turn in
     place toward the target (d_alpha, then d_omega, each within its bounds), then
@@ -128,18 +141,15 @@ def turn_sweep(model, mparams, rec: data.Recording, s0, frames, alphas, horizon:
     stopping where the dream's H fires), of the best plan of the family in hindsight,
     of alpha = 0, and the correlation of the picked alpha with the true bearing: a
     dream a learner can use picks turns that follow the bearing (correlation near 1)."""
-    radii = target_radii(rec)
     score, success = [], []
     for alpha in alphas:
         plans = turn_plans(len(frames), alpha, horizon)
         d = R.rollout(model, mparams, None, None, make_key(0), s0, actions=jnp.asarray(plans))
         score.append(np.asarray(d.returns) + np.asarray(d.goal[:, 1:]).max(axis=1))  # H < 1 breaks ties only
-        mask = np.asarray(d.mask)
-        success.append([dead_reckon("approach", rec.poses[f], plans[n], mask[n], rec.target_xy[f],
-                                    radii[rec.target_id[f]])["success"] for n, f in enumerate(frames)])
+        success.append(plan_success(rec, frames, plans, np.asarray(d.mask)))
     score, success, alphas = np.asarray(score), np.asarray(success), np.asarray(alphas, np.float64)
     pick = score.argmax(axis=0)
-    bearing = np.degrees([office.bearing(rec.poses[f], rec.target_xy[f]) for f in frames])
+    bearing = np.degrees(start_bearings(rec, frames))
     corr = np.corrcoef(alphas[pick], bearing)[0, 1] if np.std(alphas[pick]) > 0 else 0.0
     straight = int(np.argmin(np.abs(alphas)))
     return {"alphas_deg": alphas.tolist(), "pick_real_success": float(success[pick, np.arange(len(frames))].mean()),
@@ -176,9 +186,7 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
     h = jax.jit(lambda x: model.goal_prob(mparams, model.state(mparams, x)))
     for name, plans in (("constant", constant), ("oracle", oracle_actions(rec, frames, horizon))):
         d = R.rollout(model, mparams, None, None, make_key(0), s0, actions=jnp.asarray(plans))
-        mask = np.asarray(d.mask)
-        success = [dead_reckon("approach", rec.poses[f], plans[n], mask[n], rec.target_xy[f],
-                               radii[rec.target_id[f]])["success"] for n, f in enumerate(frames)]
+        success = plan_success(rec, frames, plans, np.asarray(d.mask))
         out[name] = {"dream_return": float(d.returns.mean()),
                      "dream_goal_rate": float(np.mean((np.asarray(d.goal[:, 1:]) > R.GOAL_THRESHOLD).any(axis=1))),
                      "dream_spread": float(d.spread_per_step),
@@ -224,12 +232,9 @@ def bearing_probe(model, mparams, fit_rec: data.Recording, test_rec: data.Record
     def features(rec, frames):
         return R.encode_frames(model, mparams, rec.images[frames], batch).reshape(len(frames), -1)
 
-    def bearings(rec, frames):
-        return np.array([office.bearing(rec.poses[f], rec.target_xy[f]) for f in frames])
-
     fit, test = start_frames(fit_rec), start_frames(test_rec)
-    out = ridge_probe(features(fit_rec, fit), bearings(fit_rec, fit), features(test_rec, test),
-                      bearings(test_rec, test), ridge)
+    out = ridge_probe(features(fit_rec, fit), start_bearings(fit_rec, fit), features(test_rec, test),
+                      start_bearings(test_rec, test), ridge)
     return {**out, "fit_starts": int(len(fit)), "test_starts": int(len(test)), "ridge": ridge}
 
 
@@ -308,7 +313,7 @@ def turn_picture(model, mparams, rec: data.Recording, starts: int = 3, alpha_deg
 
     frames = start_frames(rec)
     radii = target_radii(rec)
-    bearing = np.degrees([office.bearing(rec.poses[f], rec.target_xy[f]) for f in frames])
+    bearing = np.degrees(start_bearings(rec, frames))
     world, decode = office_world(rec), _decoder(model, mparams)
     sections = []
     try:
