@@ -122,6 +122,10 @@ def cmd_evaluate_model(args):
             print(f"{'bearing probe':>15}: R^2 {probe['r2']:.2f}, left/right right {100 * probe['sign_accuracy']:.0f}% "
                   f"(ridge from Enc to the target's bearing, fitted on {probe['fit_starts']} starts of {root}, "
                   f"tested on {probe['test_starts']} of {args.plans}; near 50% when the state lacks it)")
+            along = ", ".join(f"step {j} R^2 {r['r2']:.2f}" + (f" (real views {r['real_view_r2']:.2f})"
+                                                               if "real_view_r2" in r else "")
+                              for j, r in probe["dream"].items())
+            print(f"{'':>15}  along dreamed turns: {along}; near the real views' when the dream keeps the target")
     if args.json:
         data.write_json(args.json, m)
         print(f"wrote {args.json}")

@@ -136,14 +136,14 @@ def test_multi_step_terms_follow_the_open_loop_dream(trained, tiny_recording, tm
     i_t, a_t, _, _, a_more, i_more, g_more = batch
     s = model.state(params, i_t)
     f1 = model.step(params, s, a_t)
-    state, goal = train.rollout_terms(model, params, f1[None], batch, 2.0)
+    state, goal, pos = train.rollout_terms(model, params, f1[None], batch, 2.0)
     f2 = model.step(params, f1, a_more[:, 0])
     f3 = model.step(params, f2, a_more[:, 1])
     enc = lambda x: model.state(params, x)
     sse = lambda x, y: jnp.sum((x - y) ** 2, axis=(1, 2, 3)).mean()
     want = (sse(f2, enc(i_more[:, 0])) + sse(f3, enc(i_more[:, 1]))) / 2
     np.testing.assert_allclose(state, want, rtol=1e-5)
-    assert np.isfinite(goal) and goal > 0
+    assert np.isfinite(goal) and goal > 0 and pos == 0.0
     run = str(tmp_path / "k3")
     train.train(run, tiny_cfg(tiny_recording, "train.epochs=1", "train.rollout_steps=3"), progress=False)
     last = json.load(open(os.path.join(run, "metrics.json")))["epochs"][-1]["train"]
@@ -293,3 +293,71 @@ def test_target_weight_needs_masks_and_a_decoder(tiny_recording, seg_recording, 
     with pytest.raises(train.TrainingError, match="must be >= 0"):
         train.train(str(tmp_path / "c"), tiny_cfg(seg_recording, "train.target_weight=-1"), progress=False)
     assert not os.path.exists(tmp_path / "a" / "state.json")
+
+
+def test_target_labels_are_the_targets_offset_in_the_robots_frame(tiny_recording):
+    from dreamjax.world import office
+
+    rec = train.data.load(tiny_recording)
+    frames = np.arange(len(rec.images))
+    rel = train.target_labels(rec, frames) * train.TARGET_SCALE_M
+    for f in frames:
+        np.testing.assert_allclose(np.arctan2(rel[f, 1], rel[f, 0]), office.bearing(rec.poses[f], rec.target_xy[f]),
+                                   atol=1e-5)
+        np.testing.assert_allclose(np.linalg.norm(rel[f]), np.linalg.norm(rec.target_xy[f] - rec.poses[f, :2]),
+                                   rtol=1e-5)
+    pose = np.array([[1.0, 2.0, np.pi / 2]], np.float32)  # facing +y: a target at +x lies to the right
+    one = dataclasses.replace(rec, poses=pose, target_xy=np.array([[2.0, 2.0]], np.float32))
+    np.testing.assert_allclose(train.target_labels(one, [0])[0] * train.TARGET_SCALE_M, [0.0, -1.0], atol=1e-6)
+
+
+def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, tmp_path):
+    """train.target_pos_weight: P reads the target's offset from Enc(I_t), from f and from
+    each open-loop prediction; its loss is their sum (the rollout's as a mean) and its
+    gradient reaches the encoder and the transition."""
+    cfg = tiny_cfg(tiny_recording, "train.epochs=2", "train.rollout_steps=3", "train.target_pos_weight=10")
+    run = str(tmp_path / "tp")
+    train.train(run, cfg, progress=False)
+    model, params, saved = train.load_run(run)
+    assert saved.model.target_head and params["target_head"]["fc"]["kernel"].shape == (8 * 2 * 2, 2)
+    epochs = json.load(open(os.path.join(run, "metrics.json")))["epochs"]
+    assert epochs[1]["train"]["target_pos"] < epochs[0]["train"]["target_pos"]
+
+    rec = train.data.load(tiny_recording)
+    idx = rec.window_pairs(3)[:4]
+    batch, rel = rec.pairs(idx, k=3), train._rel(rec, saved, idx)
+    assert rel.shape == (4, 4, 2)
+    named = train.joint_loss(model, saved.train, params, make_key(1), batch, 1.0, rel=rel)[1]
+    i_t, a_t, _, _, a_more, _, _ = batch
+    mu = model.state(params, i_t)
+    s = mu + jnp.exp(0.5 * model.encode(params, i_t)[1]) * jax.random.normal(make_key(1), mu.shape)
+    f1 = model.step(params, s, a_t)
+    f2 = model.step(params, f1, a_more[:, 0])
+    f3 = model.step(params, f2, a_more[:, 1])
+    err = lambda x, j: jnp.mean(jnp.sum((model.target_position(params, x) - rel[:, j]) ** 2, -1))
+    np.testing.assert_allclose(named["target_pos"], err(mu, 0) + err(f1, 1) + (err(f2, 2) + err(f3, 3)) / 2,
+                               rtol=1e-4)
+    plain = train.joint_loss(model, saved.train, params, make_key(1), batch, 1.0)[1]
+    assert "target_pos" not in plain
+    np.testing.assert_allclose(named["loss"] - plain["loss"], 10 * named["target_pos"], rtol=1e-4)
+    grads = jax.grad(lambda p: train.joint_loss(model, saved.train, p, make_key(1), batch, 1.0, rel=rel)[1]
+                     ["target_pos"])(params)
+    for part in ("encoder", "transition", "target_head"):
+        assert float(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(grads[part]))) > 0, part
+
+
+def test_target_pos_weight_needs_poses_and_a_plain_variant(tiny_recording):
+    rec = train.data.load(tiny_recording)
+    cfg = tiny_cfg(tiny_recording, "train.target_pos_weight=1")
+    unknown = rec.target_xy.copy()
+    unknown[3] = np.nan
+    with pytest.raises(train.TrainingError, match="needs every frame's pose and target position"):
+        train.prepare(cfg, dataclasses.replace(rec, target_xy=unknown))
+    with pytest.raises(train.TrainingError, match="needs every frame's pose"):
+        train.prepare(cfg, dataclasses.replace(rec, poses=None))
+    for bad in ("model.variant=tsd", "model.variant=e2c"):
+        with pytest.raises(train.TrainingError, match="not implemented for model.variant"):
+            train.prepare(tiny_cfg(tiny_recording, "train.target_pos_weight=1", bad), rec)
+    with pytest.raises(train.TrainingError, match="target_pos_weight must be >= 0"):
+        train.prepare(tiny_cfg(tiny_recording, "train.target_pos_weight=-1"), rec)
+    assert not train.prepare(tiny_cfg(tiny_recording), rec).model.target_head

@@ -178,7 +178,9 @@ def test_ridge_probe_scores_linear_features_high_and_noise_low():
 
 def test_bearing_probe_pairs_each_start_state_with_its_bearing(eval_recording):
     """A state that reads the bearing off the first pixel is probed perfectly; a
-    mix-up of frames and bearings would not be."""
+    mix-up of frames and bearings would not be. Along the dreamed turns, a stand-in
+    dream that turns the state's bearing as the actions turn the robot keeps the
+    probe's skill after the turn; one that leaves the state as it was loses it."""
     rec = data.load(eval_recording)
     frames = offline.start_frames(rec)
     images = rec.images.copy()
@@ -187,9 +189,25 @@ def test_bearing_probe_pairs_each_start_state_with_its_bearing(eval_recording):
     rec = dataclasses.replace(rec, images=images)
 
     class FirstPixel:
-        def state(self, params, x):
-            return x[:, 0, 0, :1].astype(jnp.float32)
+        def __init__(self, turns):
+            self.turns = turns
 
-    out = offline.bearing_probe(FirstPixel(), None, rec, rec, ridge=1e-6)
-    assert out["fit_starts"] == out["test_starts"] == len(frames)
-    assert out["r2"] > 0.999 and out["sign_accuracy"] == 1.0
+        def state(self, params, x):
+            return (x[:, 0, 0, :1].astype(jnp.float32) - 127) / 200
+
+        def goal_prob(self, params, s):
+            return jnp.zeros(s.shape[:1])
+
+        def dream_step(self, params, s, a):
+            turn = jnp.radians(a[:, :1] + a[:, 2:]) if self.turns else 0.0
+            return s - turn, self.goal_prob(params, s), jnp.zeros(s.shape[:1])
+
+    turning = offline.bearing_probe(FirstPixel(True), None, rec, rec, ridge=1e-6, steps=(1, 2))
+    frozen = offline.bearing_probe(FirstPixel(False), None, rec, rec, ridge=1e-6, steps=(1, 2))
+    for out in (turning, frozen):
+        assert out["fit_starts"] == out["test_starts"] == len(frames)
+        assert out["r2"] > 0.999 and out["sign_accuracy"] == 1.0
+        assert set(out["dream"]) == {"1", "2"} and "real_view_r2" in out["dream"]["1"]
+    assert turning["dream"]["1"]["r2"] > 0.99  # the first step only turns: exact
+    assert frozen["dream"]["1"]["r2"] < turning["dream"]["1"]["r2"] - 0.2
+    assert turning["dream"]["2"]["r2"] > frozen["dream"]["2"]["r2"]

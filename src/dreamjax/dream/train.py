@@ -47,7 +47,7 @@ from dreamjax import config as C
 from dreamjax import data
 from dreamjax.errors import StageError
 from dreamjax.model import pretrained
-from dreamjax.model.dreaming import DreamingModel, ModelConfig, occupancy_images, param_shapes
+from dreamjax.model.dreaming import TARGET_SCALE_M, DreamingModel, ModelConfig, occupancy_images, param_shapes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +67,7 @@ class TrainConfig:
     target_weight: float = 0.0  # w > 0: target pixels count 1 + w times in the reconstructions (beyond the paper)
     bootstrap: bool = False  # model.ensemble > 1: each member's transition sees its own resample (beyond the paper)
     clip_norm: float = 0.0  # c > 0: clip each step's gradient to global norm c (beyond the paper)
+    target_pos_weight: float = 0.0  # w > 0: train P, the target's position from encoded and dreamed states (beyond)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,28 +109,39 @@ def _weighted_bce(logit, label, pos_weight, w=1.0):
     return jnp.mean(w * (pos_weight * label * jax.nn.softplus(-logit) + (1 - label) * jax.nn.softplus(logit)))
 
 
-def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: bool = False, member_w=None):
+def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: bool = False, member_w=None,
+                  rel_more=None):
     """Multi-step terms (``train.rollout_steps`` k > 1, beyond the paper's one-step
     Eq. 3): from the first predictions f (K, B, *state) (one per ensemble member),
     keep stepping open loop with a_t+1..t+k-1 and add, for each predicted state, its
     L2 distance to Enc(I_t+j) (held fixed) and the goal loss of R on it (labels
     goal_t+j), so that dreams stay on the encoder's states and R recognises goals in
     dreamed states. Means over the k-1 steps and the members. ``shape`` and
-    ``member_w``: see :func:`member_goal_loss`."""
+    ``member_w``: see :func:`member_goal_loss`. With ``rel_more`` (B, k-1, 2), the
+    target's offsets at t+2..t+k, also the mean :func:`member_target_loss` (else 0)."""
     a_more, i_more, g_more = batch[4:]
     b, k1 = a_more.shape[:2]
     x, _ = split_mask(i_more.reshape(b * k1, *i_more.shape[2:]), 0.0)
     targets = jax.lax.stop_gradient(model.state(params, x)).reshape(b, k1, *f.shape[2:])
+    rel = jnp.zeros((b, k1, 2)) if rel_more is None else rel_more
 
     def step(f, inp):
-        a, target, label = inp
+        a, target, label, r = inp
         f = model.step_members(params, f, a)
+        pos = 0.0 if rel_more is None else member_target_loss(model, params, f, r, member_w)
         return f, (member_state_loss(f, target, member_w),
-                   member_goal_loss(model, params, f, label, pos_weight, shape, member_w))
+                   member_goal_loss(model, params, f, label, pos_weight, shape, member_w), pos)
 
-    _, (state, goal) = jax.lax.scan(step, f, (jnp.swapaxes(a_more, 0, 1), jnp.swapaxes(targets, 0, 1),
-                                              jnp.swapaxes(g_more, 0, 1)))
-    return state.mean(), goal.mean()
+    _, (state, goal, pos) = jax.lax.scan(step, f, tuple(jnp.swapaxes(v, 0, 1) for v in (a_more, targets, g_more, rel)))
+    return state.mean(), goal.mean(), pos.mean()
+
+
+def member_target_loss(model: DreamingModel, params, f, rel, member_w=None):
+    """``train.target_pos_weight``: mean over members and batch of ||P(f_k) - rel||^2,
+    f (K, B, *state), rel (B, 2) the target's offsets (:func:`target_labels`); the
+    gradient reaches the states, so whatever produced them learns to keep the target."""
+    sse = jax.vmap(lambda x: jnp.sum((model.target_position(params, x) - rel) ** 2, axis=-1))(f)
+    return jnp.mean((1.0 if member_w is None else member_w) * sse)
 
 
 def member_state_loss(f, target, member_w=None):
@@ -149,10 +161,13 @@ def member_goal_loss(model: DreamingModel, params, f, label, pos_weight, shape: 
     return _weighted_bce(logits, label, pos_weight, 1.0 if member_w is None else member_w)  # (K, B), label (B,)
 
 
-def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_weight, target=None, member_w=None):
+def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_weight, target=None, member_w=None,
+               rel=None):
     """Eq. (4) plus the goal detector's loss. ``batch`` = (I_t, a_t, I_t+1, goal_t+1)
     with uint8 images (B, S, S, 3); ``member_w`` (K, B) weighs each transition
-    member's examples (``train.bootstrap``). Returns (loss, named losses)."""
+    member's examples (``train.bootstrap``); ``rel`` (B, k+1, 2), the target's offsets
+    at t..t+k, adds ``train.target_pos_weight`` times P's loss on Enc(I_t) and on
+    every predicted state. Returns (loss, named losses)."""
     i_t, a_t, i_t1, g_t1 = batch[:4]
     (x_t, w_t), (x_t1, w_t1) = split_mask(i_t, tc.target_weight), split_mask(i_t1, tc.target_weight)
     sg = jax.lax.stop_gradient
@@ -160,6 +175,9 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     mu1 = model.state(params, x_t1)
     if tc.stop_grad_target:
         mu1 = sg(mu1)
+    if model.cfg.variant == "e2c":
+        s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
+        return e2c_loss(model, tc, params, batch, (x_t, x_t1), (mu, log_var, s), pos_weight)
     if not model.cfg.has_decoder:  # standard_reward, imagenet, occupancy
         fk = model.step_members(params, model.tile(sg(mu)), a_t)
         state = member_state_loss(fk, sg(mu1), member_w)
@@ -167,36 +185,39 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
             member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
         loss = goal + tc.future_weight * state
         named = {"state": state, "goal": goal}
-        if len(batch) > 4:
-            named["rollout_state"], named["rollout_goal"] = rollout_terms(
-                model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w)
-            loss = loss + tc.future_weight * named["rollout_state"] + named["rollout_goal"]
-        return loss, {"loss": loss, **named}
-    s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
-    if model.cfg.variant == "e2c":
-        return e2c_loss(model, tc, params, batch, (x_t, x_t1), (mu, log_var, s), pos_weight)
-    fk = model.step_members(params, model.tile(s), a_t)
-    f = fk.mean(axis=0)  # the ensemble's prediction (the single f for ensemble 1)
-    b = x_t.shape[0]
-    if model.cfg.variant == "tsd" and jnp.ndim(target) == 1:  # grouped batch: group g -> decoder target[g]
-        g = target.shape[0]
-        sf = jnp.stack([s, f]).reshape(2, g, b // g, *s.shape[1:]).swapaxes(0, 1)  # (G, 2, m, *state)
-        out = model.decode_grouped(params, sf.reshape(g, 2 * (b // g), *s.shape[1:]), target)
-        both = out.reshape(g, 2, b // g, *out.shape[2:]).swapaxes(0, 1).reshape(2 * b, *out.shape[2:])
     else:
-        both = model.decode(params, jnp.concatenate([s, f]), target)  # one decoder pass for both
-    recon = jnp.mean(_sse(both[:b], x_t, w_t))
-    future_recon = jnp.mean(_sse(both[b:], x_t1, w_t1))
-    kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=tuple(range(1, mu.ndim))))  # Eq. (1)
-    state = member_state_loss(fk, mu1, member_w)
-    goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
-        member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
-    loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + goal
-    named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
+        s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
+        fk = model.step_members(params, model.tile(s), a_t)
+        f = fk.mean(axis=0)  # the ensemble's prediction (the single f for ensemble 1)
+        b = x_t.shape[0]
+        if model.cfg.variant == "tsd" and jnp.ndim(target) == 1:  # grouped batch: group g -> decoder target[g]
+            g = target.shape[0]
+            sf = jnp.stack([s, f]).reshape(2, g, b // g, *s.shape[1:]).swapaxes(0, 1)  # (G, 2, m, *state)
+            out = model.decode_grouped(params, sf.reshape(g, 2 * (b // g), *s.shape[1:]), target)
+            both = out.reshape(g, 2, b // g, *out.shape[2:]).swapaxes(0, 1).reshape(2 * b, *out.shape[2:])
+        else:
+            both = model.decode(params, jnp.concatenate([s, f]), target)  # one decoder pass for both
+        recon = jnp.mean(_sse(both[:b], x_t, w_t))
+        future_recon = jnp.mean(_sse(both[b:], x_t1, w_t1))
+        kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=tuple(range(1, mu.ndim))))  # Eq. 1
+        state = member_state_loss(fk, mu1, member_w)
+        goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
+            member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
+        loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + goal
+        named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
+    pos = 0.0
+    if rel is not None:
+        pos = member_target_loss(model, params, mu[None], rel[:, 0]) + \
+            member_target_loss(model, params, fk, rel[:, 1], member_w)
     if len(batch) > 4:
-        named["rollout_state"], named["rollout_goal"] = rollout_terms(
-            model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w)
+        named["rollout_state"], named["rollout_goal"], rollout_pos = rollout_terms(
+            model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w,
+            None if rel is None else rel[:, 2:])
         loss = loss + tc.future_weight * named["rollout_state"] + named["rollout_goal"]
+        pos = pos + rollout_pos
+    if rel is not None:
+        named["target_pos"] = pos
+        loss = loss + tc.target_pos_weight * pos
     return loss, {"loss": loss, **named}
 
 
@@ -240,14 +261,14 @@ def make_optimizer(tc: TrainConfig, steps_per_epoch: int):
 def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
     """Jitted (train_step, eval_step)."""
 
-    def train_step(params, opt_state, key, batch, pos_weight, target, member_w=None):
+    def train_step(params, opt_state, key, batch, pos_weight, target, member_w=None, rel=None):
         (_, metrics), grads = jax.value_and_grad(
-            lambda p: joint_loss(model, tc, p, key, batch, pos_weight, target, member_w), has_aux=True)(params)
+            lambda p: joint_loss(model, tc, p, key, batch, pos_weight, target, member_w, rel), has_aux=True)(params)
         updates, opt_state = optimizer.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, metrics
 
-    def eval_step(params, key, batch, pos_weight, target):
-        return joint_loss(model, tc, params, key, batch, pos_weight, target)[1]
+    def eval_step(params, key, batch, pos_weight, target, rel=None):
+        return joint_loss(model, tc, params, key, batch, pos_weight, target, rel=rel)[1]
 
     return jax.jit(train_step), jax.jit(eval_step)
 
@@ -347,6 +368,25 @@ def load_run(run: str):
     return model, params, cfg
 
 
+def target_labels(rec: data.Recording, frames) -> np.ndarray:
+    """The target's position in the robot's frame at ``frames`` (any shape), float32
+    (*frames.shape, 2): (forward, left) offsets in units of TARGET_SCALE_M; the
+    bearing of office.bearing is atan2(left, forward)."""
+    frames = np.asarray(frames)
+    pose, d = rec.poses[frames], rec.target_xy[frames] - rec.poses[frames][..., :2]
+    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    return (np.stack([c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]], -1)
+            / TARGET_SCALE_M).astype(np.float32)
+
+
+def _rel(rec: data.Recording, cfg: DreamConfig, idx):
+    """P's labels for the pairs ``idx`` (B,): the offsets at t..t+k, (B, k+1, 2); None
+    without ``train.target_pos_weight``."""
+    if not cfg.train.target_pos_weight:
+        return None
+    return target_labels(rec, rec.pair_frame[idx][:, None] + np.arange(cfg.train.rollout_steps + 1))
+
+
 def _batches(rec: data.Recording, cfg: DreamConfig, epoch: int, drop_last: bool):
     """(target, pair indices or None, batch) for one epoch. tsd: training batches
     (``drop_last``) hold an equal share of every target, each decoded by its own
@@ -391,6 +431,15 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     if cfg.train.target_weight and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
         raise TrainingError(f"train.target_weight weighs reconstructions; model.variant={cfg.model.variant} "
                             f"has none it applies to")
+    if cfg.train.target_pos_weight < 0:
+        raise TrainingError(f"train.target_pos_weight must be >= 0, got {cfg.train.target_pos_weight}")
+    if cfg.train.target_pos_weight:
+        if cfg.model.variant in ("tsd", "e2c"):
+            raise TrainingError(f"train.target_pos_weight is not implemented for model.variant={cfg.model.variant}")
+        if rec.poses is None or not np.isfinite(rec.target_xy).all():
+            raise TrainingError(f"{rec.root}: train.target_pos_weight needs every frame's pose and target position "
+                                f"(fields 'poses' and 'target_xy'); this recording lacks some")
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, target_head=True))
     if cfg.train.bootstrap and (cfg.model.ensemble < 2 or cfg.model.variant == "tsd"):
         raise TrainingError(f"train.bootstrap resamples the data per transition member: it needs model.ensemble "
                             f">= 2 (got {cfg.model.ensemble}) and a variant other than tsd (got {cfg.model.variant})")
@@ -491,7 +540,8 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
         for step, (target, idx, batch) in enumerate(bar):
             k = jax.random.fold_in(jax.random.fold_in(key, epoch), step)
             member_w = None if counts is None else counts[:, idx]
-            params_new, opt_state_new, m = train_step(params, opt_state, k, batch, pos_weight, target, member_w)
+            params_new, opt_state_new, m = train_step(params, opt_state, k, batch, pos_weight, target, member_w,
+                                                      _rel(train_rec, cfg, idx))
             m = {name: float(v) for name, v in m.items()}
             if not math.isfinite(m["loss"]) or m["loss"] > DIVERGED * abs(first):
                 bar.close()
@@ -506,8 +556,8 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
             n_pairs += len(batch[1])
             bar.set_postfix({n: f"{v:.3g}" for n, v in m.items()}, refresh=False)
         train_s = time.perf_counter() - t0
-        val = [eval_step(params, jax.random.fold_in(key, 10**6 + i), b, pos_weight, t)
-               for i, (t, _, b) in enumerate(_batches(val_rec, cfg, 0, drop_last=False))] if val_rec.num_pairs else []
+        val = [eval_step(params, jax.random.fold_in(key, 10**6 + i), b, pos_weight, t, _rel(val_rec, cfg, idx))
+               for i, (t, idx, b) in enumerate(_batches(val_rec, cfg, 0, drop_last=False))] if val_rec.num_pairs else []
         entry = {"epoch": epoch + 1, "lr": float(schedule((epoch + 1) * steps_per_epoch - 1)),
                  "train": _mean(ms), "val": _mean([{n: float(v) for n, v in m.items()} for m in val]),
                  "train_s": train_s, "pairs_per_s": n_pairs / train_s}

@@ -206,36 +206,82 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
     return out
 
 
-def ridge_probe(x_fit, y_fit, x_test, y_test, ridge: float = 100.0) -> dict:
-    """Ridge regression from features (N, D) to a scalar (N,), fitted on standardised
-    ``x_fit`` and scored on ``x_test``: R^2 (1 - SSE/SST, <= 0 for no skill) and the
-    fraction of test signs it gets right. Solved in the smaller of the N and D forms."""
+def fit_ridge(x_fit, y_fit, ridge: float = 100.0):
+    """Ridge regression from features (N, D) to a scalar (N,) on standardised
+    ``x_fit``, solved in the smaller of the N and D forms; returns predict (M, D) -> (M,)."""
     mean, std = x_fit.mean(0), x_fit.std(0) + 1e-6
-    a, b = (x_fit - mean) / std, (x_test - mean) / std
-    y0 = y_fit.mean()
+    a, y0 = (x_fit - mean) / std, y_fit.mean()
     if len(a) < a.shape[1]:
         w = a.T @ np.linalg.solve(a @ a.T + ridge * np.eye(len(a)), y_fit - y0)
     else:
         w = np.linalg.solve(a.T @ a + ridge * np.eye(a.shape[1]), a.T @ (y_fit - y0))
-    pred = b @ w + y0
-    r2 = 1.0 - np.sum((pred - y_test) ** 2) / max(np.sum((y_test - y_test.mean()) ** 2), 1e-12)
-    return {"r2": float(r2), "sign_accuracy": float(np.mean(np.sign(pred) == np.sign(y_test)))}
+    return lambda x: ((x - mean) / std) @ w + y0
+
+
+def probe_score(pred, y) -> dict:
+    """R^2 (1 - SSE/SST, <= 0 for no skill) and the fraction of signs right of ``pred`` for ``y``."""
+    r2 = 1.0 - np.sum((pred - y) ** 2) / max(np.sum((y - y.mean()) ** 2), 1e-12)
+    return {"r2": float(r2), "sign_accuracy": float(np.mean(np.sign(pred) == np.sign(y)))}
+
+
+def ridge_probe(x_fit, y_fit, x_test, y_test, ridge: float = 100.0) -> dict:
+    """:func:`fit_ridge` on (x_fit, y_fit), scored (:func:`probe_score`) on the test set."""
+    return probe_score(fit_ridge(x_fit, y_fit, ridge)(x_test), y_test)
 
 
 def bearing_probe(model, mparams, fit_rec: data.Recording, test_rec: data.Recording, ridge: float = 100.0,
-                  batch: int = 256) -> dict:
-    """Does the state s = Enc(I) know where the target lies? A :func:`ridge_probe` from
-    the flattened state to the target's bearing (radians, office.bearing), fitted on
-    the start frames of ``fit_rec`` (the model's training recording) and tested on
-    those of ``test_rec``. No policy can steer to a target whose bearing the start
-    state lacks (sign accuracy near 0.5)."""
-    def features(rec, frames):
-        return R.encode_frames(model, mparams, rec.images[frames], batch).reshape(len(frames), -1)
+                  batch: int = 256, alphas=(-25.0, 0.0, 25.0), steps=(1, 4, 8)) -> dict:
+    """Does the state s = Enc(I) know where the target lies, and does the dream move it
+    as the actions do? A ridge probe from the flattened state to the target's bearing
+    (radians, office.bearing), fitted on the start frames of ``fit_rec`` (the model's
+    training recording) and scored on those of ``test_rec``: no policy can steer to a
+    target whose bearing the start state lacks (sign accuracy near 0.5).
+
+    ``dream``: the same probe read on the dreamed states j steps (j in ``steps``) into
+    the turn-then-drive plans of :func:`turn_plans` (alpha in ``alphas``) from the
+    test starts, scored against the true bearing at the dead-reckoned poses; and,
+    where the office can render those poses (:func:`office_world`), on Enc of the
+    rendered views (``real_view_r2``, what a perfect transition would give). A dream
+    whose R^2 stays near the real views' as j grows keeps the target where the
+    actions put it."""
+    def features(states):
+        return np.asarray(states).reshape(len(states), -1)
 
     fit, test = start_frames(fit_rec), start_frames(test_rec)
-    out = ridge_probe(features(fit_rec, fit), start_bearings(fit_rec, fit), features(test_rec, test),
-                      start_bearings(test_rec, test), ridge)
-    return {**out, "fit_starts": int(len(fit)), "test_starts": int(len(test)), "ridge": ridge}
+    probe = fit_ridge(features(R.encode_frames(model, mparams, fit_rec.images[fit], batch)),
+                      start_bearings(fit_rec, fit), ridge)
+    s0 = R.encode_frames(model, mparams, test_rec.images[test], batch)
+    out = {**probe_score(probe(features(s0)), start_bearings(test_rec, test)),
+           "fit_starts": int(len(fit)), "test_starts": int(len(test)), "ridge": ridge}
+    radii, world = target_radii(test_rec), office_world(test_rec)
+    dreamed, views, truth = {j: [] for j in steps}, {j: [] for j in steps}, {j: [] for j in steps}
+    try:
+        for alpha in alphas:
+            plans = turn_plans(len(test), alpha, max(steps))
+            d = R.rollout(model, mparams, None, None, make_key(0), jnp.asarray(s0), actions=jnp.asarray(plans),
+                          keep_states=True)
+            for n, f in enumerate(test):
+                poses = dead_reckon("approach", test_rec.poses[f], plans[n], np.ones(max(steps)),
+                                    test_rec.target_xy[f], radii[test_rec.target_id[f]])["poses"]
+                if world is not None:
+                    rendered = render_views(world, test_rec.target_id[f], test_rec.target_xy[f],
+                                            [poses[j] for j in steps])
+                for i, j in enumerate(steps):
+                    truth[j].append(office.bearing(poses[j], test_rec.target_xy[f]))
+                    dreamed[j].append(np.asarray(d.states[n, j]))
+                    if world is not None:
+                        views[j].append(rendered[i])
+    finally:
+        if world is not None:
+            world.close()
+    out["dream"] = {}
+    for j in steps:
+        y = np.asarray(truth[j])
+        out["dream"][str(j)] = probe_score(probe(features(np.stack(dreamed[j]))), y)
+        if world is not None:
+            enc = R.encode_frames(model, mparams, np.stack(views[j]), batch)
+            out["dream"][str(j)]["real_view_r2"] = probe_score(probe(features(enc)), y)["r2"]
+    return out
 
 
 def office_world(rec: data.Recording):

@@ -25,6 +25,12 @@ reward in states the members disagree about, which is where a single model is mo
 easily exploited (the pessimism of offline model-based RL, e.g. MOReL, Kidambi et
 al. 2020). The members' spread is also returned, for the learners' optional
 uncertainty penalty (MOPO, Yu et al. 2020).
+
+Also beyond the paper, ``target_head`` adds P, a linear read-out of the target's
+position in the robot's frame from the state, trained on encoded and on predicted
+states (``train.target_pos_weight``) so that the encoder and the transition keep
+where a small target lies (an auxiliary task, as UNREAL, Jaderberg et al. 2017).
+Dreams and policies never use P; it only shapes the states they run on.
 """
 
 from __future__ import annotations
@@ -70,6 +76,7 @@ class ModelConfig:
     features: str = ""
     fast: bool = True
     ensemble: int = 1
+    target_head: bool = False
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -265,6 +272,19 @@ class Reward(nn.Module):
         return Conv(1, 1, fast=cfg.fast, name="conv_1")(h).mean(axis=(1, 2, 3))
 
 
+class TargetHead(nn.Module):
+    """P: state (B, *state) -> the target's position in the robot's frame (B, 2),
+    (forward, left) in units of ``TARGET_SCALE_M``: one dense layer on the flattened
+    state, so what it reads is linearly present in the state."""
+
+    @nn.compact
+    def __call__(self, s):
+        return nn.Dense(2, name="fc")(s.reshape(s.shape[0], -1))
+
+
+TARGET_SCALE_M = 3.0  # P's unit; the office is 6 m x 5 m
+
+
 class DreamingModel:
     """The four modules and their pure functions of ``params``.
 
@@ -277,6 +297,7 @@ class DreamingModel:
         self.encoder, self.reward = Encoder(cfg), Reward(cfg)
         self.transition = LocallyLinear(cfg) if cfg.variant == "e2c" else Transition(cfg)
         self.decoder = Decoder(cfg) if cfg.has_decoder else None
+        self.target_head = TargetHead() if cfg.target_head else None
         self.features = pretrained.load_features(cfg.features) if cfg.variant == "imagenet" else None
 
     def init(self, key) -> dict:
@@ -293,6 +314,8 @@ class DreamingModel:
             "transition": self._transition_init(k2, s),
             "reward": self.reward.init(k3, s)["params"],
         }
+        if self.target_head is not None:
+            params["target_head"] = self.target_head.init(jax.random.fold_in(k3, 1), s)["params"]
         if cfg.variant == "tsd":
             keys = jax.random.split(k4, cfg.num_targets)
             params["decoder"] = jax.vmap(lambda k: self.decoder.init(k, s)["params"])(keys)
@@ -382,6 +405,10 @@ class DreamingModel:
 
     def goal_logit(self, params, s):
         return self.reward.apply({"params": params["reward"]}, s)
+
+    def target_position(self, params, s):
+        """P(s): (B, *state) -> (B, 2), the target's (forward, left) offset / TARGET_SCALE_M."""
+        return self.target_head.apply({"params": params["target_head"]}, s)
 
     def goal_prob(self, params, s):
         """H(s): the goal probability (B,)."""
