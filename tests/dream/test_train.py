@@ -300,15 +300,19 @@ def test_target_labels_are_the_targets_offset_in_the_robots_frame(tiny_recording
 
     rec = train.data.load(tiny_recording)
     frames = np.arange(len(rec.images))
-    rel = train.target_labels(rec, frames) * train.TARGET_SCALE_M
+    labels = train.target_labels(rec, frames)
+    rel = labels[:, :2] * train.TARGET_SCALE_M
     for f in frames:
-        np.testing.assert_allclose(np.arctan2(rel[f, 1], rel[f, 0]), office.bearing(rec.poses[f], rec.target_xy[f]),
-                                   atol=1e-5)
+        b = office.bearing(rec.poses[f], rec.target_xy[f])
+        np.testing.assert_allclose(np.arctan2(rel[f, 1], rel[f, 0]), b, atol=1e-5)
         np.testing.assert_allclose(np.linalg.norm(rel[f]), np.linalg.norm(rec.target_xy[f] - rec.poses[f, :2]),
                                    rtol=1e-5)
-    pose = np.array([[1.0, 2.0, np.pi / 2]], np.float32)  # facing +y: a target at +x lies to the right
-    one = dataclasses.replace(rec, poses=pose, target_xy=np.array([[2.0, 2.0]], np.float32))
-    np.testing.assert_allclose(train.target_labels(one, [0])[0] * train.TARGET_SCALE_M, [0.0, -1.0], atol=1e-6)
+        assert labels[f, 2] == (abs(np.degrees(b)) <= office.FOV_DEG / 2)
+    pose = np.array([[1.0, 2.0, np.pi / 2], [1.0, 2.0, 0.0]], np.float32)  # facing +y, then +x
+    two = dataclasses.replace(rec, poses=pose, target_xy=np.array([[2.0, 2.0], [2.0, 2.0]], np.float32))
+    labels = train.target_labels(two, [0, 1])  # 1 m to the right, out of view; then 1 m ahead
+    np.testing.assert_allclose(labels[:, :2] * train.TARGET_SCALE_M, [[0.0, -1.0], [1.0, 0.0]], atol=1e-6)
+    np.testing.assert_array_equal(labels[:, 2], [0.0, 1.0])
 
 
 def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, tmp_path):
@@ -326,7 +330,8 @@ def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, tm
     rec = train.data.load(tiny_recording)
     idx = rec.window_pairs(3)[:4]
     batch, rel = rec.pairs(idx, k=3), train._rel(rec, saved, idx)
-    assert rel.shape == (4, 4, 2)
+    assert rel.shape == (4, 4, 3)
+    rel[:, :, 2] = np.arange(16).reshape(4, 4) % 3 > 0  # some frames in view, some not
     named = train.joint_loss(model, saved.train, params, make_key(1), batch, 1.0, rel=rel)[1]
     i_t, a_t, _, _, a_more, _, _ = batch
     mu = model.state(params, i_t)
@@ -334,7 +339,7 @@ def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, tm
     f1 = model.step(params, s, a_t)
     f2 = model.step(params, f1, a_more[:, 0])
     f3 = model.step(params, f2, a_more[:, 1])
-    err = lambda x, j: jnp.mean(jnp.sum((model.target_position(params, x) - rel[:, j]) ** 2, -1))
+    err = lambda x, j: jnp.mean(rel[:, j, 2] * jnp.sum((model.target_position(params, x) - rel[:, j, :2]) ** 2, -1))
     np.testing.assert_allclose(named["target_pos"], err(mu, 0) + err(f1, 1) + (err(f2, 2) + err(f3, 3)) / 2,
                                rtol=1e-4)
     plain = train.joint_loss(model, saved.train, params, make_key(1), batch, 1.0)[1]

@@ -43,6 +43,7 @@ import optax
 from tqdm import tqdm
 
 from dreamjax.rng import make_key
+from dreamjax.world import office
 from dreamjax import config as C
 from dreamjax import data
 from dreamjax.errors import StageError
@@ -117,13 +118,13 @@ def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: boo
     L2 distance to Enc(I_t+j) (held fixed) and the goal loss of R on it (labels
     goal_t+j), so that dreams stay on the encoder's states and R recognises goals in
     dreamed states. Means over the k-1 steps and the members. ``shape`` and
-    ``member_w``: see :func:`member_goal_loss`. With ``rel_more`` (B, k-1, 2), the
-    target's offsets at t+2..t+k, also the mean :func:`member_target_loss` (else 0)."""
+    ``member_w``: see :func:`member_goal_loss`. With ``rel_more`` (B, k-1, 3), P's
+    labels at t+2..t+k, also the mean :func:`member_target_loss` (else 0)."""
     a_more, i_more, g_more = batch[4:]
     b, k1 = a_more.shape[:2]
     x, _ = split_mask(i_more.reshape(b * k1, *i_more.shape[2:]), 0.0)
     targets = jax.lax.stop_gradient(model.state(params, x)).reshape(b, k1, *f.shape[2:])
-    rel = jnp.zeros((b, k1, 2)) if rel_more is None else rel_more
+    rel = jnp.zeros((b, k1, 3)) if rel_more is None else rel_more
 
     def step(f, inp):
         a, target, label, r = inp
@@ -137,11 +138,11 @@ def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: boo
 
 
 def member_target_loss(model: DreamingModel, params, f, rel, member_w=None):
-    """``train.target_pos_weight``: mean over members and batch of ||P(f_k) - rel||^2,
-    f (K, B, *state), rel (B, 2) the target's offsets (:func:`target_labels`); the
-    gradient reaches the states, so whatever produced them learns to keep the target."""
-    sse = jax.vmap(lambda x: jnp.sum((model.target_position(params, x) - rel) ** 2, axis=-1))(f)
-    return jnp.mean((1.0 if member_w is None else member_w) * sse)
+    """``train.target_pos_weight``: mean over members and batch of v ||P(f_k) - o||^2,
+    f (K, B, *state), rel (B, 3) = (offset o (2,), in view v) (:func:`target_labels`);
+    the gradient reaches the states, so whatever produced them learns to keep the target."""
+    sse = jax.vmap(lambda x: jnp.sum((model.target_position(params, x) - rel[:, :2]) ** 2, axis=-1))(f)
+    return jnp.mean((1.0 if member_w is None else member_w) * rel[:, 2] * sse)
 
 
 def member_state_loss(f, target, member_w=None):
@@ -165,8 +166,8 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
                rel=None):
     """Eq. (4) plus the goal detector's loss. ``batch`` = (I_t, a_t, I_t+1, goal_t+1)
     with uint8 images (B, S, S, 3); ``member_w`` (K, B) weighs each transition
-    member's examples (``train.bootstrap``); ``rel`` (B, k+1, 2), the target's offsets
-    at t..t+k, adds ``train.target_pos_weight`` times P's loss on Enc(I_t) and on
+    member's examples (``train.bootstrap``); ``rel`` (B, k+1, 3), P's labels at t..t+k
+    (:func:`target_labels`), adds ``train.target_pos_weight`` times P's loss on Enc(I_t) and on
     every predicted state. Returns (loss, named losses)."""
     i_t, a_t, i_t1, g_t1 = batch[:4]
     (x_t, w_t), (x_t1, w_t1) = split_mask(i_t, tc.target_weight), split_mask(i_t1, tc.target_weight)
@@ -369,18 +370,21 @@ def load_run(run: str):
 
 
 def target_labels(rec: data.Recording, frames) -> np.ndarray:
-    """The target's position in the robot's frame at ``frames`` (any shape), float32
-    (*frames.shape, 2): (forward, left) offsets in units of TARGET_SCALE_M; the
-    bearing of office.bearing is atan2(left, forward)."""
+    """P's labels at ``frames`` (any shape), float32 (*frames.shape, 3): the target's
+    (forward, left) offset in the robot's frame in units of TARGET_SCALE_M (the
+    bearing of office.bearing is atan2(left, forward)), and 1 where the target lies
+    within the camera's field of view (office.FOV_DEG), else 0: where it is out of
+    view a frame cannot tell where it is, and P's loss leaves that frame out."""
     frames = np.asarray(frames)
     pose, d = rec.poses[frames], rec.target_xy[frames] - rec.poses[frames][..., :2]
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    return (np.stack([c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]], -1)
-            / TARGET_SCALE_M).astype(np.float32)
+    fwd, left = c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]
+    seen = np.abs(np.arctan2(left, fwd)) <= np.radians(office.FOV_DEG / 2)
+    return np.stack([fwd / TARGET_SCALE_M, left / TARGET_SCALE_M, seen], -1).astype(np.float32)
 
 
 def _rel(rec: data.Recording, cfg: DreamConfig, idx):
-    """P's labels for the pairs ``idx`` (B,): the offsets at t..t+k, (B, k+1, 2); None
+    """P's labels for the pairs ``idx`` (B,) at t..t+k, (B, k+1, 3); None
     without ``train.target_pos_weight``."""
     if not cfg.train.target_pos_weight:
         return None
