@@ -80,7 +80,7 @@ def test_evaluate_model_compares_the_dreamed_plans(tiny_run, eval_recording, tmp
     assert set(plans) >= {"constant", "oracle", "oracle_margin", "starts", "turn_sweep"}
     probe = plans["bearing_probe"]
     assert probe["fit_starts"] > 0 and probe["test_starts"] == plans["starts"] and 0 <= probe["sign_accuracy"] <= 1
-    assert set(probe["dream"]) == {"1", "4", "8"} and "along dreamed turns: step 1 R^2" in printed
+    assert set(probe["dream"]) == {"1", "4", "8"} and "where the target is in view: step 1 R^2" in printed
     assert main(["evaluate-model", "--model", tiny_run, "--plans", str(tmp_path / "none")]) == 2
     assert "not found" in capsys.readouterr().err
     assert main(["evaluate-model", "--model", tiny_run, "--plans-picture", png]) == 2

@@ -123,9 +123,10 @@ def cmd_evaluate_model(args):
                   f"(ridge from Enc to the target's bearing, fitted on {probe['fit_starts']} starts of {root}, "
                   f"tested on {probe['test_starts']} of {args.plans}; near 50% when the state lacks it)")
             along = ", ".join(f"step {j} R^2 {r['r2']:.2f}" + (f" (real views {r['real_view_r2']:.2f})"
-                                                               if "real_view_r2" in r else "")
+                                                               if "real_view_r2" in r else "") + f" on {r['in_view']}"
                               for j, r in probe["dream"].items())
-            print(f"{'':>15}  along dreamed turns: {along}; near the real views' when the dream keeps the target")
+            print(f"{'':>15}  along dreamed turns, where the target is in view: {along}; near the real views' "
+                  f"when the dream keeps the target")
     if args.json:
         data.write_json(args.json, m)
         print(f"wrote {args.json}")

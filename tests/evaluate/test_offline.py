@@ -208,6 +208,7 @@ def test_bearing_probe_pairs_each_start_state_with_its_bearing(eval_recording):
         assert out["fit_starts"] == out["test_starts"] == len(frames)
         assert out["r2"] > 0.999 and out["sign_accuracy"] == 1.0
         assert set(out["dream"]) == {"1", "2"} and "real_view_r2" in out["dream"]["1"]
+        assert 0 < out["dream"]["1"]["in_view"] <= 3 * len(frames)
     assert turning["dream"]["1"]["r2"] > 0.99  # the first step only turns: exact
     assert frozen["dream"]["1"]["r2"] < turning["dream"]["1"]["r2"] - 0.2
     assert turning["dream"]["2"]["r2"] > frozen["dream"]["2"]["r2"]

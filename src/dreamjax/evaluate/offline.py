@@ -239,10 +239,11 @@ def bearing_probe(model, mparams, fit_rec: data.Recording, test_rec: data.Record
 
     ``dream``: the same probe read on the dreamed states j steps (j in ``steps``) into
     the turn-then-drive plans of :func:`turn_plans` (alpha in ``alphas``) from the
-    test starts, scored against the true bearing at the dead-reckoned poses; and,
-    where the office can render those poses (:func:`office_world`), on Enc of the
-    rendered views (``real_view_r2``, what a perfect transition would give). A dream
-    whose R^2 stays near the real views' as j grows keeps the target where the
+    test starts, scored against the true bearing at the dead-reckoned poses where the
+    target is then in view (``in_view`` of them; out of view no frame shows where it
+    is); and, where the office can render those poses (:func:`office_world`), on Enc
+    of the rendered views (``real_view_r2``, what a perfect transition would give). A
+    dream whose R^2 stays near the real views' as j grows keeps the target where the
     actions put it."""
     def features(states):
         return np.asarray(states).reshape(len(states), -1)
@@ -277,10 +278,12 @@ def bearing_probe(model, mparams, fit_rec: data.Recording, test_rec: data.Record
     out["dream"] = {}
     for j in steps:
         y = np.asarray(truth[j])
-        out["dream"][str(j)] = probe_score(probe(features(np.stack(dreamed[j]))), y)
+        seen = np.abs(y) <= np.radians(office.FOV_DEG / 2)
+        out["dream"][str(j)] = {**probe_score(probe(features(np.stack(dreamed[j])[seen])), y[seen]),
+                                "in_view": int(seen.sum())}
         if world is not None:
-            enc = R.encode_frames(model, mparams, np.stack(views[j]), batch)
-            out["dream"][str(j)]["real_view_r2"] = probe_score(probe(features(enc)), y)["r2"]
+            enc = R.encode_frames(model, mparams, np.stack(views[j])[seen], batch)
+            out["dream"][str(j)]["real_view_r2"] = probe_score(probe(features(enc)), y[seen])["r2"]
     return out
 
 
