@@ -43,12 +43,12 @@ import optax
 from tqdm import tqdm
 
 from dreamjax.rng import make_key
-from dreamjax.world import office
 from dreamjax import config as C
 from dreamjax import data
 from dreamjax.errors import StageError
 from dreamjax.model import pretrained
 from dreamjax.model.dreaming import TARGET_SCALE_M, DreamingModel, ModelConfig, occupancy_images, param_shapes
+from dreamjax.world import office
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,19 +206,16 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
             member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
         loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + goal
         named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
-    pos = 0.0
-    if rel is not None:
-        pos = member_target_loss(model, params, mu[None], rel[:, 0]) + \
-            member_target_loss(model, params, fk, rel[:, 1], member_w)
+    rollout_pos = 0.0
     if len(batch) > 4:
         named["rollout_state"], named["rollout_goal"], rollout_pos = rollout_terms(
             model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w,
             None if rel is None else rel[:, 2:])
         loss = loss + tc.future_weight * named["rollout_state"] + named["rollout_goal"]
-        pos = pos + rollout_pos
     if rel is not None:
-        named["target_pos"] = pos
-        loss = loss + tc.target_pos_weight * pos
+        named["target_pos"] = member_target_loss(model, params, mu[None], rel[:, 0]) + \
+            member_target_loss(model, params, fk, rel[:, 1], member_w) + rollout_pos
+        loss = loss + tc.target_pos_weight * named["target_pos"]
     return loss, {"loss": loss, **named}
 
 
@@ -379,7 +376,7 @@ def target_labels(rec: data.Recording, frames) -> np.ndarray:
     pose, d = rec.poses[frames], rec.target_xy[frames] - rec.poses[frames][..., :2]
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
     fwd, left = c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]
-    seen = np.abs(np.arctan2(left, fwd)) <= np.radians(office.FOV_DEG / 2)
+    seen = office.in_view(np.arctan2(left, fwd))
     return np.stack([fwd / TARGET_SCALE_M, left / TARGET_SCALE_M, seen], -1).astype(np.float32)
 
 

@@ -9,8 +9,6 @@ along the path, and reports the mean final gap.
 
 from __future__ import annotations
 
-import math
-
 import cv2
 import numpy as np
 
@@ -25,7 +23,7 @@ HORIZON = 30
 def good_start(pose, target_xy, target_radius) -> bool:
     """Target in view and not yet reached."""
     return (office.goal_gap(pose, target_xy, target_radius) > SUCCESS_GAP
-            and abs(office.bearing(pose, target_xy)) <= math.radians(office.FOV_DEG / 2))
+            and office.in_view(office.bearing(pose, target_xy)))
 
 
 def forced(task: str, a: np.ndarray) -> np.ndarray:

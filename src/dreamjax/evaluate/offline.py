@@ -259,8 +259,8 @@ def bearing_probe(model, mparams, fit_rec: data.Recording, test_rec: data.Record
     try:
         for alpha in alphas:
             plans = turn_plans(len(test), alpha, max(steps))
-            d = R.rollout(model, mparams, None, None, make_key(0), jnp.asarray(s0), actions=jnp.asarray(plans),
-                          keep_states=True)
+            states = np.asarray(R.rollout(model, mparams, None, None, make_key(0), jnp.asarray(s0),
+                                          actions=jnp.asarray(plans), keep_states=True).states)
             for n, f in enumerate(test):
                 poses = dead_reckon("approach", test_rec.poses[f], plans[n], np.ones(max(steps)),
                                     test_rec.target_xy[f], radii[test_rec.target_id[f]])["poses"]
@@ -269,7 +269,7 @@ def bearing_probe(model, mparams, fit_rec: data.Recording, test_rec: data.Record
                                             [poses[j] for j in steps])
                 for i, j in enumerate(steps):
                     truth[j].append(office.bearing(poses[j], test_rec.target_xy[f]))
-                    dreamed[j].append(np.asarray(d.states[n, j]))
+                    dreamed[j].append(states[n, j])
                     if world is not None:
                         views[j].append(rendered[i])
     finally:
@@ -278,7 +278,7 @@ def bearing_probe(model, mparams, fit_rec: data.Recording, test_rec: data.Record
     out["dream"] = {}
     for j in steps:
         y = np.asarray(truth[j])
-        seen = np.abs(y) <= np.radians(office.FOV_DEG / 2)
+        seen = office.in_view(y)
         out["dream"][str(j)] = {**probe_score(probe(features(np.stack(dreamed[j])[seen])), y[seen]),
                                 "in_view": int(seen.sum())}
         if world is not None:

@@ -112,6 +112,11 @@ def bearing(pose, target_xy) -> float:
     return (b + math.pi) % (2 * math.pi) - math.pi
 
 
+def in_view(bearing_rad):
+    """Does a bearing (radians, scalar or array) lie within the camera's field of view?"""
+    return np.abs(bearing_rad) <= math.radians(FOV_DEG / 2)
+
+
 def camera_eye(x: float, y: float, th: float) -> tuple:
     """The camera's position (x, y, z) for the robot at pose (x, y, th)."""
     return (x + CAMERA_FORWARD * math.cos(th), y + CAMERA_FORWARD * math.sin(th), CAMERA_HEIGHT)
