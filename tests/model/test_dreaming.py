@@ -187,3 +187,17 @@ def test_an_ensemble_steps_with_the_members_mean_and_a_unanimous_goal():
         ModelConfig(ensemble=0)
     with pytest.raises(ValueError, match="model.ensemble"):
         ModelConfig(variant="e2c", ensemble=2)
+
+
+@pytest.mark.parametrize("variant", ["conv", "linear"])
+def test_a_residual_transition_adds_F_to_the_state(variant):
+    cfg = ModelConfig(variant=variant, image_size=32, state_channels=8, latent_dim=16, encoder_channels=(4, 8, 8),
+                      decoder_channels=(8, 8, 4, 3), transition_channels=SMALL_F)
+    plain, res = DreamingModel(cfg), DreamingModel(dataclasses.replace(cfg, transition_residual=True))
+    p = plain.init(make_key(0))
+    assert param_shapes(res.init(make_key(0))) == param_shapes(p)  # the same parameters
+    s = jax.random.normal(make_key(1), (4, *cfg.state_shape()))
+    a = jnp.array([[10.0, 5.0, -3.0], [0.0, 20.0, 0.0], [-30.0, 0.0, 30.0], [3.0, 12.0, 1.0]])
+    np.testing.assert_allclose(jax.jit(res.step)(p, s, a), s + jax.jit(plain.step)(p, s, a), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="transition_residual does not apply to e2c"):
+        ModelConfig(variant="e2c", transition_residual=True)

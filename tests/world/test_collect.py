@@ -84,6 +84,20 @@ def test_resume_with_other_settings_is_refused(tiny_recording, tmp_path):
         collect.collect(root, dataclasses.replace(TINY, seed=8), workers=1, progress=False)
 
 
+def test_manifest_from_before_a_setting_existed_still_resumes(tiny_recording, tmp_path):
+    import shutil
+
+    root = str(tmp_path / "older")
+    shutil.copytree(tiny_recording, root)
+    path = os.path.join(root, data.MANIFEST)
+    m = json.load(open(path))
+    del m["settings"]["straight_fraction"]
+    json.dump(m, open(path, "w"))
+    collect.collect(root, TINY, workers=1, progress=False)  # the default 0 is what it was recorded with
+    with pytest.raises(data.RecordingError, match="straight_fraction: 0.0 on disk vs 0.5 now"):
+        collect.collect(root, dataclasses.replace(TINY, straight_fraction=0.5), workers=1, progress=False)
+
+
 def test_random_actions_uniform_within_bounds_and_smooth_option():
     rng = np.random.default_rng(0)
     a = collect.random_actions(rng, 4000)
@@ -93,6 +107,21 @@ def test_random_actions_uniform_within_bounds_and_smooth_option():
     assert (s >= A.LOW).all() and (s <= A.HIGH).all()
     lag1 = [np.corrcoef(x[:-1, c], x[1:, c])[0, 1] for x in (a, s) for c in range(3)]
     assert max(abs(v) for v in lag1[:3]) < 0.06 and min(lag1[3:]) > 0.8
+
+
+def test_straight_runs_share_run_length_and_unchanged_default():
+    a0 = collect.random_actions(np.random.default_rng(3), 50)
+    np.testing.assert_array_equal(a0, collect.random_actions(np.random.default_rng(3), 50, straight=0.0))
+    a = collect.random_actions(np.random.default_rng(4), 20000, straight=0.4)
+    assert a.dtype == np.float32 and (a >= A.LOW).all() and (a <= A.HIGH).all()
+    lo, hi = collect.STRAIGHT_DV_CM
+    on = ((np.abs(a[:, [0, 2]]) <= collect.STRAIGHT_TURN_DEG).all(1) & (a[:, 1] >= lo) & (a[:, 1] <= hi))
+    # a uniform action passes that test with probability (6/60)^2 (5/20) = 0.0025
+    assert abs(on.mean() - 0.4) < 0.03
+    starts = np.flatnonzero(np.diff(on.astype(int)) == 1)
+    assert abs(on.sum() / len(starts) - collect.STRAIGHT_RUN) < 0.4
+    with pytest.raises(ValueError, match="straight_fraction must be in"):
+        collect.CollectConfig(straight_fraction=1.0)
 
 
 def test_start_fractions_are_checked_and_far_starts_are_recorded():

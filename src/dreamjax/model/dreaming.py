@@ -31,6 +31,10 @@ position in the robot's frame from the state, trained on encoded and on predicte
 states (``train.target_pos_weight``) so that the encoder and the transition keep
 where a small target lies (an auxiliary task, as UNREAL, Jaderberg et al. 2017).
 Dreams and policies never use P; it only shapes the states they run on.
+
+``transition_residual`` (beyond the paper) makes f(s, a) = s + F([s, G(a)]): keeping
+the state is then the default, and F learns only what an action changes, as the
+dynamics models of Nagabandi et al. (2017), which predict state differences.
 """
 
 from __future__ import annotations
@@ -77,6 +81,7 @@ class ModelConfig:
     fast: bool = True
     ensemble: int = 1
     target_head: bool = False
+    transition_residual: bool = False
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -87,6 +92,8 @@ class ModelConfig:
             raise ValueError(f"model.transition_out must be 'linear' or 'leaky_relu', got {self.transition_out!r}")
         if len(self.transition_channels) != 3 or min(self.transition_channels) < 1:
             raise ValueError(f"model.transition_channels must be three widths >= 1, got {self.transition_channels}")
+        if self.transition_residual and self.variant == "e2c":
+            raise ValueError("model.transition_residual does not apply to e2c, whose A = I + v r^T already keeps z")
         if self.ensemble < 1 or (self.ensemble > 1 and self.variant == "e2c"):
             raise ValueError(f"model.ensemble must be >= 1 (and 1 for e2c), got {self.ensemble}")
         encoder_plan(self)  # raises on sizes that do not fit
@@ -194,7 +201,8 @@ class Decoder(nn.Module):
 
 
 class Transition(nn.Module):
-    """f(s, a) = F([s, G(a)]) (Eqs. 2-3); ``a`` in physical units, scaled to [-1, 1]."""
+    """f(s, a) = F([s, G(a)]) (Eqs. 2-3), or s + F([s, G(a)]) with
+    ``transition_residual``; ``a`` in physical units, scaled to [-1, 1]."""
 
     cfg: ModelConfig
 
@@ -208,8 +216,7 @@ class Transition(nn.Module):
             h = jnp.concatenate([s, g], axis=-1)
             h = leaky_relu(nn.Dense(1024, name="fc_0")(h))
             h = leaky_relu(nn.Dense(1024, name="fc_1")(h))
-            out = nn.Dense(cfg.latent_dim, name="fc_2")(h)
-            return leaky_relu(out) if cfg.transition_out == "leaky_relu" else out
+            return self._finish(s, nn.Dense(cfg.latent_dim, name="fc_2")(h))
         b, gr = s.shape[0], cfg.grid
         if cfg.action_rep == "linear":  # Table XII (i): 32-d vector at every position
             g = nn.Dense(32, name="action_fc_2")(g)
@@ -226,8 +233,12 @@ class Transition(nn.Module):
         h = leaky_relu(Conv(w0, 3, padding="SAME", fast=cfg.fast, name="conv_0")(h))
         h = leaky_relu(Conv(w1, 1, fast=cfg.fast, name="conv_1")(h))
         h = leaky_relu(Conv(w2, 3, padding="SAME", fast=cfg.fast, name="conv_2")(h))
-        out = Conv(s.shape[-1], 1, fast=cfg.fast, name="conv_3")(h)
-        return leaky_relu(out) if cfg.transition_out == "leaky_relu" else out
+        return self._finish(s, Conv(s.shape[-1], 1, fast=cfg.fast, name="conv_3")(h))
+
+    def _finish(self, s, out):
+        """F's last activation, then s + F(...) when ``transition_residual``."""
+        out = leaky_relu(out) if self.cfg.transition_out == "leaky_relu" else out
+        return s + out if self.cfg.transition_residual else out
 
 
 class LocallyLinear(nn.Module):

@@ -11,7 +11,12 @@ a fraction ``near_fraction`` of episodes starts within a metre of the target,
 roughly facing it (the manifest reports the resulting goal fraction). Random turns
 also lose sight of a distant target within a step or two, so a further fraction
 ``far_fraction`` starts 0.5-3 m from the target, facing it: the frames from which a
-state must learn where a far target lies.
+state must learn where a far target lies. And uniform random actions almost never
+drive straight for several steps, which is what approaching a seen target takes, so
+with ``straight_fraction`` > 0 a two-state Markov chain switches the actions into
+runs of near-straight driving (mean run :data:`STRAIGHT_RUN` steps; see
+:func:`random_actions`): a dream can only keep a target in view while driving at it
+if its transition was trained on such runs.
 """
 
 from __future__ import annotations
@@ -30,6 +35,12 @@ from dreamjax import actions as A
 from dreamjax import data
 from dreamjax.world import office
 
+# Straight driving runs (``straight_fraction``): mean length in steps, largest turn
+# per rotation (deg) and the range of d_v (cm).
+STRAIGHT_RUN = 5.0
+STRAIGHT_TURN_DEG = 3.0
+STRAIGHT_DV_CM = (15.0, 20.0)
+
 
 @dataclasses.dataclass(frozen=True)
 class CollectConfig:
@@ -45,6 +56,7 @@ class CollectConfig:
     near_fraction: float = 0.8
     far_fraction: float = 0.0  # episodes that start 0.5-3 m from the target, facing it
     smooth: float = 0.0  # AR(1) correlation of successive random actions, in [0, 1)
+    straight_fraction: float = 0.0  # share of the steps spent in straight driving runs, in [0, 1)
     segmentation: bool = False  # also record class masks (occupancy baseline, Table VIII)
 
     def __post_init__(self):
@@ -52,6 +64,8 @@ class CollectConfig:
             raise ValueError(f"episodes and steps must be >= 1, got {self.episodes} and {self.steps}")
         if not 0.0 <= self.smooth < 1.0:
             raise ValueError(f"smooth must be in [0, 1), got {self.smooth}")
+        if not 0.0 <= self.straight_fraction < 1.0:
+            raise ValueError(f"straight_fraction must be in [0, 1), got {self.straight_fraction}")
         if not (0.0 <= self.near_fraction <= 1.0 and 0.0 <= self.far_fraction <= 1.0
                 and self.near_fraction + self.far_fraction <= 1.0):
             raise ValueError(f"near_fraction and far_fraction must be in [0, 1] with a sum of at most 1, "
@@ -64,12 +78,20 @@ class CollectConfig:
         return d
 
 
-def random_actions(rng: np.random.Generator, steps: int, smooth: float = 0.0) -> np.ndarray:
+def random_actions(rng: np.random.Generator, steps: int, smooth: float = 0.0,
+                   straight: float = 0.0) -> np.ndarray:
     """(steps, 3) float32 random actions, uniform within the bounds.
 
     With ``smooth`` = rho > 0, successive actions are correlated: a Gaussian AR(1)
     process z_t = rho z_t-1 + sqrt(1 - rho^2) e_t mapped through the normal CDF, so
     each action is still uniform within the bounds marginally.
+
+    With ``straight`` = q > 0, a two-state Markov chain (leave a run with probability
+    1 / STRAIGHT_RUN, enter one with q / ((1 - q) STRAIGHT_RUN), so a share q of the
+    steps lies in runs) replaces the actions inside runs by near-straight driving:
+    both turns uniform in +-STRAIGHT_TURN_DEG, d_v uniform in STRAIGHT_DV_CM. The
+    first state is drawn from the chain's stationary law. With q = 0 no further
+    random numbers are drawn, so earlier recordings are unchanged.
     """
     if smooth <= 0:
         u = rng.uniform(size=(steps, 3))
@@ -80,7 +102,19 @@ def random_actions(rng: np.random.Generator, steps: int, smooth: float = 0.0) ->
         for t in range(1, steps):
             z[t] = smooth * z[t - 1] + np.sqrt(1 - smooth**2) * e[t]
         u = 0.5 * (1.0 + np.vectorize(math.erf)(z / np.sqrt(2.0)))
-    return (A.LOW + u * (A.HIGH - A.LOW)).astype(np.float32)
+    acts = A.LOW + u * (A.HIGH - A.LOW)
+    if straight > 0:
+        leave, enter = 1.0 / STRAIGHT_RUN, straight / ((1.0 - straight) * STRAIGHT_RUN)
+        flips, drive = rng.uniform(size=steps), rng.uniform(size=(steps, 3))
+        on = flips[0] < straight
+        for t in range(steps):
+            if t > 0:
+                on = flips[t] >= leave if on else flips[t] < enter
+            if on:
+                turn = STRAIGHT_TURN_DEG * (2.0 * drive[t, [0, 2]] - 1.0)
+                dv = STRAIGHT_DV_CM[0] + drive[t, 1] * (STRAIGHT_DV_CM[1] - STRAIGHT_DV_CM[0])
+                acts[t] = (turn[0], dv, turn[1])
+    return acts.astype(np.float32)
 
 
 def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int) -> dict:
@@ -90,7 +124,7 @@ def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int) ->
     gap = (office.NEAR_GAP if u < cfg.near_fraction
            else office.FAR_GAP if u < cfg.near_fraction + cfg.far_fraction else None)
     obs = world.reset(rng, gap=gap)
-    acts = random_actions(rng, cfg.steps, cfg.smooth)
+    acts = random_actions(rng, cfg.steps, cfg.smooth, cfg.straight_fraction)
     images, poses, goal, classes = [obs.image], [obs.pose], [obs.goal], [obs.classes]
     for a in acts:
         obs = world.step(a)
@@ -157,8 +191,9 @@ def _check_resumable(root: str, cfg: CollectConfig):
             old = json.load(f)["settings"]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise data.RecordingError(f"{path}: cannot resume, unreadable manifest ({e}); use another --out") from None
-    new = cfg.content_settings()
-    diff = {k: (old.get(k), v) for k, v in new.items() if old.get(k) != v}
+    new, default = cfg.content_settings(), CollectConfig().content_settings()
+    old = {k: old.get(k, default[k]) for k in new}  # settings added since keep their defaults
+    diff = {k: (old[k], v) for k, v in new.items() if old[k] != v}
     if diff:
         lines = ", ".join(f"{k}: {a!r} on disk vs {b!r} now" for k, (a, b) in diff.items())
         raise data.RecordingError(f"{root} was recorded with other settings ({lines}); use another --out")
