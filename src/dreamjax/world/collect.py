@@ -106,14 +106,13 @@ def random_actions(rng: np.random.Generator, steps: int, smooth: float = 0.0,
     if straight > 0:
         leave, enter = 1.0 / STRAIGHT_RUN, straight / ((1.0 - straight) * STRAIGHT_RUN)
         flips, drive = rng.uniform(size=steps), rng.uniform(size=(steps, 3))
-        on = flips[0] < straight
-        for t in range(steps):
-            if t > 0:
-                on = flips[t] >= leave if on else flips[t] < enter
-            if on:
-                turn = STRAIGHT_TURN_DEG * (2.0 * drive[t, [0, 2]] - 1.0)
-                dv = STRAIGHT_DV_CM[0] + drive[t, 1] * (STRAIGHT_DV_CM[1] - STRAIGHT_DV_CM[0])
-                acts[t] = (turn[0], dv, turn[1])
+        on = np.empty(steps, dtype=bool)
+        on[0] = flips[0] < straight
+        for t in range(1, steps):
+            on[t] = flips[t] >= leave if on[t - 1] else flips[t] < enter
+        lo = np.array([-STRAIGHT_TURN_DEG, STRAIGHT_DV_CM[0], -STRAIGHT_TURN_DEG])
+        hi = np.array([STRAIGHT_TURN_DEG, STRAIGHT_DV_CM[1], STRAIGHT_TURN_DEG])
+        acts[on] = lo + drive[on] * (hi - lo)
     return acts.astype(np.float32)
 
 
