@@ -27,7 +27,7 @@ def cmd_collect(args):
     given = dict(episodes=args.episodes, steps=args.steps, seed=args.seed, image_size=args.image_size,
                  targets=args.targets, obstacle=args.obstacle or None, actuation_noise=args.actuation_noise,
                  near_fraction=args.near_fraction, far_fraction=args.far_fraction, smooth=args.smooth,
-                 straight_fraction=args.straight_fraction,
+                 straight_fraction=args.straight_fraction, straight_run=args.straight_run,
                  segmentation=args.segmentation or None)
     cfg = collect.CollectConfig(**{k: v for k, v in given.items() if v is not None})
     m = collect.collect(args.out, cfg, workers=args.workers, progress=not args.quiet)
@@ -280,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--smooth", type=float, help="correlation of successive random actions in [0, 1) (default 0)")
     p.add_argument("--straight-fraction", type=float,
                    help="share of steps in runs of near-straight driving, in [0, 1) (default 0: uniform actions)")
+    p.add_argument("--straight-run", type=float, help="mean length of a straight run in steps (default 5)")
     p.add_argument("--segmentation", action="store_true",
                    help="also record per-pixel class masks (room/furniture/target/obstacle) for the occupancy baseline")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")

@@ -109,19 +109,22 @@ def test_random_actions_uniform_within_bounds_and_smooth_option():
     assert max(abs(v) for v in lag1[:3]) < 0.06 and min(lag1[3:]) > 0.8
 
 
-def test_straight_runs_share_run_length_and_unchanged_default():
+@pytest.mark.parametrize("run,tol", [(5.0, 0.4), (10.0, 1.0)])
+def test_straight_runs_share_run_length_and_unchanged_default(run, tol):
     a0 = collect.random_actions(np.random.default_rng(3), 50)
     np.testing.assert_array_equal(a0, collect.random_actions(np.random.default_rng(3), 50, straight=0.0))
-    a = collect.random_actions(np.random.default_rng(4), 20000, straight=0.4)
+    a = collect.random_actions(np.random.default_rng(4), 20000, straight=0.4, run=run)
     assert a.dtype == np.float32 and (a >= A.LOW).all() and (a <= A.HIGH).all()
     lo, hi = collect.STRAIGHT_DV_CM
     on = ((np.abs(a[:, [0, 2]]) <= collect.STRAIGHT_TURN_DEG).all(1) & (a[:, 1] >= lo) & (a[:, 1] <= hi))
     # a uniform action passes that test with probability (6/60)^2 (5/20) = 0.0025
     assert abs(on.mean() - 0.4) < 0.03
     starts = np.flatnonzero(np.diff(on.astype(int)) == 1)
-    assert abs(on.sum() / len(starts) - collect.STRAIGHT_RUN) < 0.4
+    assert abs(on.sum() / len(starts) - run) < tol
     with pytest.raises(ValueError, match="straight_fraction must be in"):
         collect.CollectConfig(straight_fraction=1.0)
+    with pytest.raises(ValueError, match="straight_run must be >= 1"):
+        collect.CollectConfig(straight_run=0.5)
 
 
 def test_start_fractions_are_checked_and_far_starts_are_recorded():

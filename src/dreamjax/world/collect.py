@@ -14,7 +14,7 @@ also lose sight of a distant target within a step or two, so a further fraction
 state must learn where a far target lies. And uniform random actions almost never
 drive straight for several steps, which is what approaching a seen target takes, so
 with ``straight_fraction`` > 0 a two-state Markov chain switches the actions into
-runs of near-straight driving (mean run :data:`STRAIGHT_RUN` steps; see
+runs of near-straight driving (mean run ``straight_run`` steps; see
 :func:`random_actions`): a dream can only keep a target in view while driving at it
 if its transition was trained on such runs.
 """
@@ -35,9 +35,8 @@ from dreamjax import actions as A
 from dreamjax import data
 from dreamjax.world import office
 
-# Straight driving runs (``straight_fraction``): mean length in steps, largest turn
-# per rotation (deg) and the range of d_v (cm).
-STRAIGHT_RUN = 5.0
+# Straight driving runs (``straight_fraction``): largest turn per rotation (deg) and
+# the range of d_v (cm).
 STRAIGHT_TURN_DEG = 3.0
 STRAIGHT_DV_CM = (15.0, 20.0)
 
@@ -57,6 +56,7 @@ class CollectConfig:
     far_fraction: float = 0.0  # episodes that start 0.5-3 m from the target, facing it
     smooth: float = 0.0  # AR(1) correlation of successive random actions, in [0, 1)
     straight_fraction: float = 0.0  # share of the steps spent in straight driving runs, in [0, 1)
+    straight_run: float = 5.0  # mean length of a straight run in steps, >= 1
     segmentation: bool = False  # also record class masks (occupancy baseline, Table VIII)
 
     def __post_init__(self):
@@ -66,6 +66,8 @@ class CollectConfig:
             raise ValueError(f"smooth must be in [0, 1), got {self.smooth}")
         if not 0.0 <= self.straight_fraction < 1.0:
             raise ValueError(f"straight_fraction must be in [0, 1), got {self.straight_fraction}")
+        if self.straight_run < 1.0:
+            raise ValueError(f"straight_run must be >= 1 step, got {self.straight_run}")
         if not (0.0 <= self.near_fraction <= 1.0 and 0.0 <= self.far_fraction <= 1.0
                 and self.near_fraction + self.far_fraction <= 1.0):
             raise ValueError(f"near_fraction and far_fraction must be in [0, 1] with a sum of at most 1, "
@@ -79,7 +81,7 @@ class CollectConfig:
 
 
 def random_actions(rng: np.random.Generator, steps: int, smooth: float = 0.0,
-                   straight: float = 0.0) -> np.ndarray:
+                   straight: float = 0.0, run: float = 5.0) -> np.ndarray:
     """(steps, 3) float32 random actions, uniform within the bounds.
 
     With ``smooth`` = rho > 0, successive actions are correlated: a Gaussian AR(1)
@@ -87,8 +89,8 @@ def random_actions(rng: np.random.Generator, steps: int, smooth: float = 0.0,
     each action is still uniform within the bounds marginally.
 
     With ``straight`` = q > 0, a two-state Markov chain (leave a run with probability
-    1 / STRAIGHT_RUN, enter one with q / ((1 - q) STRAIGHT_RUN), so a share q of the
-    steps lies in runs) replaces the actions inside runs by near-straight driving:
+    1 / ``run``, enter one with q / ((1 - q) ``run``), so a share q of the steps
+    lies in runs of mean length ``run``) replaces the actions inside runs by near-straight driving:
     both turns uniform in +-STRAIGHT_TURN_DEG, d_v uniform in STRAIGHT_DV_CM. The
     first state is drawn from the chain's stationary law. With q = 0 no further
     random numbers are drawn, so earlier recordings are unchanged.
@@ -104,7 +106,7 @@ def random_actions(rng: np.random.Generator, steps: int, smooth: float = 0.0,
         u = 0.5 * (1.0 + np.vectorize(math.erf)(z / np.sqrt(2.0)))
     acts = A.LOW + u * (A.HIGH - A.LOW)
     if straight > 0:
-        leave, enter = 1.0 / STRAIGHT_RUN, straight / ((1.0 - straight) * STRAIGHT_RUN)
+        leave, enter = 1.0 / run, straight / ((1.0 - straight) * run)
         flips, drive = rng.uniform(size=steps), rng.uniform(size=(steps, 3))
         on = np.empty(steps, dtype=bool)
         on[0] = flips[0] < straight
@@ -123,7 +125,7 @@ def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int) ->
     gap = (office.NEAR_GAP if u < cfg.near_fraction
            else office.FAR_GAP if u < cfg.near_fraction + cfg.far_fraction else None)
     obs = world.reset(rng, gap=gap)
-    acts = random_actions(rng, cfg.steps, cfg.smooth, cfg.straight_fraction)
+    acts = random_actions(rng, cfg.steps, cfg.smooth, cfg.straight_fraction, cfg.straight_run)
     images, poses, goal, classes = [obs.image], [obs.pose], [obs.goal], [obs.classes]
     for a in acts:
         obs = world.step(a)
