@@ -35,8 +35,9 @@ from dreamjax import actions as A
 from dreamjax import data
 from dreamjax.world import office
 
-# Straight driving runs (``straight_fraction``): largest turn per rotation (deg) and
-# the range of d_v (cm).
+# Straight driving runs (``straight_fraction``): default mean length in steps
+# (``straight_run``), largest turn per rotation (deg) and the range of d_v (cm).
+STRAIGHT_RUN = 5.0
 STRAIGHT_TURN_DEG = 3.0
 STRAIGHT_DV_CM = (15.0, 20.0)
 
@@ -56,7 +57,7 @@ class CollectConfig:
     far_fraction: float = 0.0  # episodes that start 0.5-3 m from the target, facing it
     smooth: float = 0.0  # AR(1) correlation of successive random actions, in [0, 1)
     straight_fraction: float = 0.0  # share of the steps spent in straight driving runs, in [0, 1)
-    straight_run: float = 5.0  # mean length of a straight run in steps, >= 1
+    straight_run: float = STRAIGHT_RUN  # mean length of a straight run in steps, >= 1
     segmentation: bool = False  # also record class masks (occupancy baseline, Table VIII)
 
     def __post_init__(self):
@@ -81,7 +82,7 @@ class CollectConfig:
 
 
 def random_actions(rng: np.random.Generator, steps: int, smooth: float = 0.0,
-                   straight: float = 0.0, run: float = 5.0) -> np.ndarray:
+                   straight: float = 0.0, run: float = STRAIGHT_RUN) -> np.ndarray:
     """(steps, 3) float32 random actions, uniform within the bounds.
 
     With ``smooth`` = rho > 0, successive actions are correlated: a Gaussian AR(1)
@@ -89,9 +90,9 @@ def random_actions(rng: np.random.Generator, steps: int, smooth: float = 0.0,
     each action is still uniform within the bounds marginally.
 
     With ``straight`` = q > 0, a two-state Markov chain (leave a run with probability
-    1 / ``run``, enter one with q / ((1 - q) ``run``), so a share q of the steps
-    lies in runs of mean length ``run``) replaces the actions inside runs by near-straight driving:
-    both turns uniform in +-STRAIGHT_TURN_DEG, d_v uniform in STRAIGHT_DV_CM. The
+    1 / ``run``, enter one with q / ((1 - q) ``run``), so a share q of the steps lies
+    in runs of mean length ``run``) replaces the actions inside runs by near-straight
+    driving: both turns uniform in +-STRAIGHT_TURN_DEG, d_v uniform in STRAIGHT_DV_CM. The
     first state is drawn from the chain's stationary law. With q = 0 no further
     random numbers are drawn, so earlier recordings are unchanged.
     """
