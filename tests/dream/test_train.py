@@ -366,3 +366,55 @@ def test_target_pos_weight_needs_poses_and_a_plain_variant(tiny_recording):
     with pytest.raises(train.TrainingError, match="target_pos_weight must be >= 0"):
         train.prepare(tiny_cfg(tiny_recording, "train.target_pos_weight=-1"), rec)
     assert not train.prepare(tiny_cfg(tiny_recording), rec).model.target_head
+
+
+def test_mirror_reflects_half_the_windows_consistently(seg_recording):
+    """train.mirror: a reflected window flips every image's columns, negates both turns
+    and P's left offset, keeps the goal labels; the rest stay as they were. In the
+    reflected images the target still lies on the side P's label says."""
+    rec = train.with_target_mask(train.data.load(seg_recording))
+    idx = rec.window_pairs(3)
+    batch, rel = rec.pairs(idx, k=3), train.target_labels(rec, rec.pair_frame[idx][:, None] + np.arange(4))
+    out, out_rel = train.mirror_batch(make_key(3), batch, rel)
+    again, _ = train.mirror_batch(make_key(3), batch, rel)
+    flip = np.asarray(out[1][:, 0] != batch[1][:, 0])
+    assert 0 < flip.sum() < len(flip)
+    for x, y, z in zip(batch, out, again):
+        np.testing.assert_array_equal(y, z)  # the key fixes the flips
+    for j in (0, 2, 5):
+        np.testing.assert_array_equal(out[j][flip], batch[j][flip][..., ::-1, :])
+        np.testing.assert_array_equal(out[j][~flip], batch[j][~flip])
+    for j in (1, 4):
+        np.testing.assert_array_equal(out[j][flip], batch[j][flip] * [-1, 1, -1])
+        np.testing.assert_array_equal(out[j][~flip], batch[j][~flip])
+    for j in (3, 6):
+        np.testing.assert_array_equal(out[j], batch[j])
+    np.testing.assert_array_equal(out_rel[flip], rel[flip] * [1, -1, 1])
+    np.testing.assert_array_equal(out_rel[~flip], rel[~flip])
+
+    def side_agrees(images, labels):
+        """Fraction of in-view frames, their target over 11 degrees aside (nearer the
+        centre a close target's shape moves its pixels' centre), whose target pixels
+        lie on the side of its label."""
+        mask = np.asarray(images[..., 3]) > 0
+        cols = np.arange(mask.shape[-1]) - (mask.shape[-1] - 1) / 2
+        seen = (labels[:, 2] > 0) & (mask.sum((1, 2)) > 0) & (np.abs(labels[:, 1]) > 0.2 * labels[:, 0])
+        centre = (mask * cols).sum((1, 2)) / np.maximum(mask.sum((1, 2)), 1)
+        return np.mean(np.sign(centre[seen]) == -np.sign(labels[seen, 1])), seen.sum()
+
+    idx = np.arange(rec.num_pairs)  # one-step pairs: every frame but the last of each episode
+    pairs, rel = rec.pairs(idx), train.target_labels(rec, rec.pair_frame[idx][:, None] + np.arange(2))
+    out, out_rel = train.mirror_batch(make_key(4), pairs, rel)
+    assert len(out) == 4 and 0 < np.sum(out[1][:, 0] != pairs[1][:, 0]) < len(idx)
+    for images, labels in ((pairs[0], rel[:, 0]), (out[0], out_rel[:, 0]), (out[2], out_rel[:, 1])):
+        agree, n = side_agrees(images, np.asarray(labels))
+        assert n >= 3 and agree == 1.0
+
+
+def test_mirror_trains_on_reflected_windows_only_when_asked(tiny_recording, tmp_path):
+    runs = {}
+    for flag in ("false", "true"):
+        run = str(tmp_path / flag)
+        train.train(run, tiny_cfg(tiny_recording, "train.epochs=1", f"train.mirror={flag}"), progress=False)
+        runs[flag] = json.load(open(os.path.join(run, "metrics.json")))["epochs"][0]["train"]
+    assert np.isfinite(runs["true"]["loss"]) and runs["true"]["loss"] != runs["false"]["loss"]

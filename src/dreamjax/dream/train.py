@@ -69,6 +69,7 @@ class TrainConfig:
     bootstrap: bool = False  # model.ensemble > 1: each member's transition sees its own resample (beyond the paper)
     clip_norm: float = 0.0  # c > 0: clip each step's gradient to global norm c (beyond the paper)
     target_pos_weight: float = 0.0  # w > 0: train P, the target's position from encoded and dreamed states (beyond)
+    mirror: bool = False  # True: reflect a random half of each training batch left-right (beyond the paper)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -248,6 +249,36 @@ def e2c_loss(model, tc, params, batch, images, posterior, pos_weight):
                   "goal": goal}
 
 
+MIRROR_ACTION = np.array([-1.0, 1.0, -1.0], np.float32)  # (d_alpha, d_v, d_omega) of the reflected move
+MIRROR_REL = np.array([1.0, -1.0, 1.0], np.float32)  # P's (forward, left, in view) in the reflected world
+
+
+def mirror_batch(key, batch, rel=None):
+    """``train.mirror`` (beyond the paper; the flip augmentation of driving
+    networks, Bojarski et al. 2016): each window of ``batch`` is reflected about the
+    camera's vertical axis with probability 1/2, drawn from ``key``. The reflected
+    window is the same move in the mirrored room: every image (..., S, S, C) flips
+    its columns, every action (..., 3) turns the other way (d_alpha, d_omega
+    negated; the bounds are symmetric), goal labels stay, and P's labels ``rel``
+    (B, k+1, 3) negate the target's left offset. Returns (batch, rel)."""
+    flip = jax.random.bernoulli(key, 0.5, (batch[1].shape[0],))
+
+    def reflect(x, mirrored):
+        f = flip.reshape(-1, *[1] * (x.ndim - 1))
+        return jnp.where(f, mirrored, x)
+
+    def image(x):
+        return reflect(x, x[..., ::-1, :])
+
+    def move(a, sign=MIRROR_ACTION):
+        return reflect(a, a * sign)
+
+    out = (image(batch[0]), move(batch[1]), image(batch[2]), batch[3])
+    if len(batch) > 4:
+        out = out + (move(batch[4]), image(batch[5]), batch[6])
+    return out, (None if rel is None else move(rel, MIRROR_REL))
+
+
 def make_optimizer(tc: TrainConfig, steps_per_epoch: int):
     """Adam with lr x lr_decay every lr_decay_every epochs (Appendix A), after clipping
     the gradient's global norm to ``clip_norm`` when that is > 0."""
@@ -260,6 +291,8 @@ def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
     """Jitted (train_step, eval_step)."""
 
     def train_step(params, opt_state, key, batch, pos_weight, target, member_w=None, rel=None):
+        if tc.mirror:
+            batch, rel = mirror_batch(jax.random.fold_in(key, 1), batch, rel)
         (_, metrics), grads = jax.value_and_grad(
             lambda p: joint_loss(model, tc, p, key, batch, pos_weight, target, member_w, rel), has_aux=True)(params)
         updates, opt_state = optimizer.update(grads, opt_state, params)
