@@ -102,6 +102,11 @@ def cmd_evaluate_model(args):
             spread = f", spread {r['dream_spread']:.3g}/step" if cfg.model.ensemble > 1 else ""
             print(f"{name + ' plan':>15}: dreamed return {r['dream_return']:7.2f}, dreamed goal rate "
                   f"{r['dream_goal_rate']:.2f}{seen}{spread}, real success {100 * r['real_success']:.0f}%")
+        if "goal_recall" in plans["oracle"]:
+            pct = lambda r: "n/a" if r["recall"] is None else f"{100 * r['recall']:.0f}% of {r['plans']}"
+            lead = ", ".join(f"{k} steps ahead {pct(r)}" for k, r in plans["oracle"]["goal_recall"].items())
+            print(f"{'goal recall':>15}: {lead} (the dream, started from the real view k steps before H fires "
+                  f"on the real views along the oracle plan, fires within a step of k)")
         print(f"{'oracle margin':>15}: {plans['oracle_margin']:.2f}  ({plans['starts']} starts of {args.plans}; "
               f"> 0 when the dream rewards turning to the target over driving straight)")
         sweep = plans["turn_sweep"]

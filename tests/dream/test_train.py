@@ -251,6 +251,22 @@ def test_goal_loss_shapes_the_dream_only_when_asked(trained, tiny_recording):
         assert (norm(grads["transition"]) > 0) == shape and (norm(grads["encoder"]) > 0) == shape
 
 
+def test_goal_weight_scales_only_the_goal_terms(trained, tiny_recording):
+    """train.goal_weight w: the total is the other terms plus w times R's losses (one-step and open-loop)."""
+    model, params, saved = train.load_run(trained)
+    rec = train.data.load(tiny_recording)
+    batch = rec.pairs(rec.window_pairs(3)[:4], k=3)
+    named = {}
+    for w in (1.0, 7.0):
+        tc = dataclasses.replace(saved.train, rollout_steps=3, goal_weight=w)
+        named[w] = train.joint_loss(model, tc, params, make_key(1), batch, 2.0)[1]
+    goal = named[1.0]["goal"] + named[1.0]["rollout_goal"]
+    assert float(goal) > 0
+    np.testing.assert_allclose(named[7.0]["loss"] - named[1.0]["loss"], 6.0 * goal, rtol=1e-4)
+    for name in ("recon", "state", "goal", "rollout_goal"):
+        np.testing.assert_allclose(named[7.0][name], named[1.0][name], rtol=1e-6)
+
+
 def test_target_weight_counts_target_pixels_more(seg_recording, tmp_path):
     """train.target_weight: a fourth image channel marks the target's pixels (from the
     segmentation masks); they weigh 1 + w in both reconstruction terms, and the

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dreamjax import data
+from dreamjax import actions as A, data
 from dreamjax.errors import StageError
 from dreamjax.dream import rollout as R
 from dreamjax.evaluate import common, offline
@@ -108,6 +108,8 @@ def test_plan_check_compares_the_dreamed_plans(constant, eval_recording):
         assert -30.0 <= out[name]["dream_return"] <= 100.0
         assert 0.0 <= out[name]["real_view_goal_rate"] <= 1.0
         assert out[name]["dream_spread"] == 0.0  # a single model's members cannot disagree
+    assert set(out["oracle"]["goal_recall"]) == {str(k) for k in offline.GOAL_LEADS}
+    assert "goal_recall" not in out["constant"]
     sweep = out["turn_sweep"]
     assert 0.0 <= sweep["straight_real_success"] <= sweep["best_real_success"] <= 1.0
     assert 0.0 <= sweep["pick_real_success"] <= sweep["best_real_success"]
@@ -212,3 +214,43 @@ def test_bearing_probe_pairs_each_start_state_with_its_bearing(eval_recording):
     assert turning["dream"]["1"]["r2"] > 0.99  # the first step only turns: exact
     assert frozen["dream"]["1"]["r2"] < turning["dream"]["1"]["r2"] - 0.2
     assert turning["dream"]["2"]["r2"] > frozen["dream"]["2"]["r2"]
+
+
+def test_goal_recall_anchors_the_dream_k_steps_before_the_real_goal(constant, monkeypatch):
+    """goal_recall: with H first firing on the real views at t*, the dream starts from the
+    real state at t* - k and hits when it fires k - 1..k + 1 steps in. A stand-in dream
+    that sees the goal up to L = 3 steps ahead recalls every lead k <= 3 and none beyond;
+    one that fires at once, however far the goal, hits only k <= 2."""
+    _, model, mparams, _, _ = constant
+    horizon, first = 30, np.array([1, 3, 5, 9, 12, 29, 30, 31])  # t* per plan; 31: H never fires
+    states = np.arange(len(first), dtype=np.float32)[:, None, None, None, None] + np.zeros((1, horizon + 1, 2, 2, 8))
+    fired = np.arange(1, horizon + 1)[None] == first[:, None]
+    monkeypatch.setattr(offline, "_real_view_goal", lambda m, p, s: fired[np.asarray(s)[:, 0, 0, 0, 0].astype(int)])
+    plans = np.tile(A.FORWARD, (len(first), horizon, 1))
+    anchors = []
+
+    def dream_seeing(lead):
+        def fake(model, mparams, policy, pparams, key, s0, horizon=30, actions=None, terminate=True, **kw):
+            m, t = actions.shape[:2]
+            k = t - 1
+            goal = np.zeros((m, t + 1), np.float32)
+            if lead is None:
+                goal[:, 1] = 1.0
+            elif k <= lead:
+                goal[:, k] = 1.0
+            assert not terminate
+            anchors.append(np.asarray(s0)[:, 0, 0, 0].astype(int))
+            return R.Dream(actions, actions, jnp.zeros((m, t)), jnp.ones((m, t)), jnp.asarray(goal), None,
+                           jnp.zeros((m, t)))
+        return fake
+
+    monkeypatch.setattr(offline.R, "rollout", dream_seeing(3))
+    out = offline.goal_recall(model, mparams, states, plans, leads=(1, 2, 3, 4, 8))
+    assert {k: v["plans"] for k, v in out.items()} == {"1": 6, "2": 5, "3": 5, "4": 4, "8": 3}
+    assert {k: v["recall"] for k, v in out.items()} == {"1": 1.0, "2": 1.0, "3": 1.0, "4": 0.0, "8": 0.0}
+    np.testing.assert_array_equal(anchors[0], [0, 1, 2, 3, 4, 5])  # plans whose goal lies 1..29 steps out
+    monkeypatch.setattr(offline.R, "rollout", dream_seeing(None))
+    out = offline.goal_recall(model, mparams, states, plans, leads=(1, 2, 4))
+    assert [out[k]["recall"] for k in ("1", "2", "4")] == [1.0, 1.0, 0.0]
+    none = offline.goal_recall(model, mparams, states[-2:], plans[-2:], leads=(1,))
+    assert none == {"1": {"recall": None, "plans": 0}}

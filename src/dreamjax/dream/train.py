@@ -65,6 +65,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     rollout_steps: int = 1  # k > 1: also train f and R on k-step open-loop predictions (beyond the paper)
     goal_shapes_dream: bool = False  # True: R's loss on predicted states also trains f and Enc (beyond the paper)
+    goal_weight: float = 1.0  # the weight of R's losses in the total (beyond the paper, which gives none)
     target_weight: float = 0.0  # w > 0: target pixels count 1 + w times in the reconstructions (beyond the paper)
     bootstrap: bool = False  # model.ensemble > 1: each member's transition sees its own resample (beyond the paper)
     clip_norm: float = 0.0  # c > 0: clip each step's gradient to global norm c (beyond the paper)
@@ -185,7 +186,7 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         state = member_state_loss(fk, sg(mu1), member_w)
         goal = _weighted_bce(model.goal_logit(params, mu1), g_t1, pos_weight) + \
             member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
-        loss = goal + tc.future_weight * state
+        loss = tc.goal_weight * goal + tc.future_weight * state
         named = {"state": state, "goal": goal}
     else:
         s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
@@ -205,14 +206,14 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         state = member_state_loss(fk, mu1, member_w)
         goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
             member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
-        loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + goal
+        loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + tc.goal_weight * goal
         named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
     rollout_pos = 0.0
     if len(batch) > 4:
         named["rollout_state"], named["rollout_goal"], rollout_pos = rollout_terms(
             model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w,
             None if rel is None else rel[:, 2:])
-        loss = loss + tc.future_weight * named["rollout_state"] + named["rollout_goal"]
+        loss = loss + tc.future_weight * named["rollout_state"] + tc.goal_weight * named["rollout_goal"]
     if rel is not None:
         named["target_pos"] = member_target_loss(model, params, mu[None], rel[:, 0]) + \
             member_target_loss(model, params, fk, rel[:, 1], member_w) + rollout_pos
@@ -244,7 +245,7 @@ def e2c_loss(model, tc, params, batch, images, posterior, pos_weight):
     state = jnp.mean(kl_t)
     goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
         _weighted_bce(model.goal_logit(params, sg(z_hat)), g_t1, pos_weight)
-    loss = recon + tc.kl_weight * kl + future_recon + tc.future_weight * state + goal
+    loss = recon + tc.kl_weight * kl + future_recon + tc.future_weight * state + tc.goal_weight * goal
     return loss, {"loss": loss, "recon": recon, "kl": kl, "state": state, "future_recon": future_recon,
                   "goal": goal}
 

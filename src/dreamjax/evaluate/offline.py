@@ -183,7 +183,7 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
     constant = np.tile(A.FORWARD, (len(frames), horizon, 1))
     out = {"starts": int(len(frames))}
     world = office_world(rec)
-    h = jax.jit(lambda x: model.goal_prob(mparams, model.state(mparams, x)))
+    enc = jax.jit(lambda x: model.state(mparams, x))
     for name, plans in (("constant", constant), ("oracle", oracle_actions(rec, frames, horizon))):
         d = R.rollout(model, mparams, None, None, make_key(0), s0, actions=jnp.asarray(plans))
         success = plan_success(rec, frames, plans, np.asarray(d.mask))
@@ -192,17 +192,58 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
                      "dream_spread": float(d.spread_per_step),
                      "real_success": float(np.mean(success))}
         if world is not None:
-            fired = []
+            states = []
             for n, f in enumerate(frames):
                 poses = dead_reckon("approach", rec.poses[f], plans[n], np.ones(horizon), rec.target_xy[f],
                                     radii[rec.target_id[f]])["poses"][1:]
-                views = render_views(world, rec.target_id[f], rec.target_xy[f], poses)
-                fired.append(bool((np.asarray(h(jnp.asarray(views))) > R.GOAL_THRESHOLD).any()))
-            out[name]["real_view_goal_rate"] = float(np.mean(fired))
+                states.append(np.asarray(enc(jnp.asarray(render_views(world, rec.target_id[f], rec.target_xy[f],
+                                                                       poses)))))
+            states = np.concatenate([np.asarray(s0)[:, None], np.stack(states)], axis=1)  # (N, T + 1, *state)
+            fired = _real_view_goal(model, mparams, states)
+            out[name]["real_view_goal_rate"] = float(np.mean(fired.any(axis=1)))
+            if name == "oracle":
+                out[name]["goal_recall"] = goal_recall(model, mparams, states, plans)
     if world is not None:
         world.close()
     out["turn_sweep"] = turn_sweep(model, mparams, rec, s0, frames, alphas, horizon)
     out["oracle_margin"] = out["oracle"]["dream_return"] - out["constant"]["dream_return"]
+    return out
+
+
+GOAL_LEADS = (1, 2, 4, 8)  # steps ahead of the goal at which goal_recall anchors the dream
+
+
+def _real_view_goal(model, mparams, states) -> np.ndarray:
+    """Does H fire on the real views' states (N, T + 1, *state) at steps 1..T? (N, T) bool."""
+    n, t1 = states.shape[:2]
+    g = model.goal_prob(mparams, jnp.asarray(states[:, 1:].reshape(n * (t1 - 1), *states.shape[2:])))
+    return np.asarray(g).reshape(n, t1 - 1) > R.GOAL_THRESHOLD
+
+
+def goal_recall(model, mparams, states, plans, leads=GOAL_LEADS) -> dict:
+    """How many steps ahead does the dream see the goal? ``states`` (N, T + 1, *state)
+    are Enc of the start and of the real views along each plan (N, T, 3). For every
+    plan on which H fires on a real view, first at step t* < T, and every lead k <= t*,
+    the dream starts from the real view's state at t* - k and follows the plan's next
+    k + 1 actions; it hits when its H first fires k - 1, k or k + 1 steps in. Returns
+    {k: {"recall": share of hits (None without plans), "plans": how many}}: near 1
+    at every k for a transition that keeps the approach; the k where it falls is how
+    far ahead the dream loses the goal."""
+    fired = _real_view_goal(model, mparams, states)
+    first = np.where(fired.any(axis=1), 1 + fired.argmax(axis=1), plans.shape[1] + 1)  # t*, T + 1: never
+    out = {}
+    for k in leads:
+        n = np.flatnonzero((first >= k) & (first < plans.shape[1]))
+        if not len(n):
+            out[str(k)] = {"recall": None, "plans": 0}
+            continue
+        t0 = first[n] - k
+        acts = plans[n[:, None], t0[:, None] + np.arange(k + 1)]  # (M, k + 1, 3)
+        d = R.rollout(model, mparams, None, None, make_key(0), jnp.asarray(states[n, t0]), actions=jnp.asarray(acts),
+                      terminate=False)
+        g = np.asarray(d.goal[:, 1:]) > R.GOAL_THRESHOLD
+        j = np.where(g.any(axis=1), 1 + g.argmax(axis=1), -k)  # the dream's first firing step, -k: none
+        out[str(k)] = {"recall": float(np.mean(np.abs(j - k) <= 1)), "plans": int(len(n))}
     return out
 
 
