@@ -114,6 +114,10 @@ def cmd_evaluate_model(args):
               f"{100 * sweep['pick_real_success']:.0f}% (straight {100 * sweep['straight_real_success']:.0f}%, best "
               f"in hindsight {100 * sweep['best_real_success']:.0f}%); picked turn vs bearing r = "
               f"{sweep['pick_bearing_corr']:.2f}")
+        span = lambda r: f"{r[0]:g}-{r[1]:g} m" if r[1] is not None else f"over {r[0]:g} m"
+        print(f"{'':>15}  by the target's distance at the start: " + ", ".join(
+            f"{span(b['range_m'])}: {100 * b['pick_real_success']:.0f}% (straight "
+            f"{100 * b['straight_real_success']:.0f}%) of {b['starts']}" for b in sweep["by_distance"]))
         if args.plans_picture:
             from dreamjax import draw
 

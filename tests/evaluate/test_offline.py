@@ -143,6 +143,12 @@ def test_turn_sweep_follows_the_dreams_preference(constant, eval_recording, monk
     assert right["pick_bearing_corr"] == pytest.approx(np.corrcoef(nearest, bearing)[0, 1])
     assert right["pick_bearing_corr"] > 0.5
     assert right["straight_real_success"] <= right["pick_real_success"] <= right["best_real_success"]
+    bins = right["by_distance"]
+    dist = np.array([np.hypot(*(rec.target_xy[f] - rec.poses[f][:2])) for f in frames])
+    assert [b["starts"] for b in bins] == [int(np.sum((dist >= b["range_m"][0]) & (dist < (b["range_m"][1] or 1e9))))
+                                           for b in bins] and sum(b["starts"] for b in bins) == len(frames)
+    for key in ("pick_real_success", "straight_real_success"):
+        assert sum(b["starts"] * b[key] for b in bins) / len(frames) == pytest.approx(right[key])
     monkeypatch.setattr(offline.R, "rollout", _fake_dream(lambda a, n: -a))
     left = offline.turn_sweep(model, mparams, rec, s0, frames, alphas)
     assert left["pick_bearing_corr"] == 0.0

@@ -132,6 +132,9 @@ def turn_plans(n: int, alpha_deg: float, horizon: int = common.HORIZON) -> np.nd
     return plans
 
 
+SWEEP_DISTANCES_M = (0.0, 1.0, 2.0)  # lower edges of the turn sweep's start distance bins (metres)
+
+
 def turn_sweep(model, mparams, rec: data.Recording, s0, frames, alphas, horizon: int = common.HORIZON) -> dict:
     """Does the dream know which way to turn? From each start state s0 (N, *state),
     dream every plan of the one-parameter family :func:`turn_plans` (alpha in
@@ -140,7 +143,9 @@ def turn_sweep(model, mparams, rec: data.Recording, s0, frames, alphas, horizon:
     nearest to firing). Reports the real success of the dream's picks (dead-reckoned,
     stopping where the dream's H fires), of the best plan of the family in hindsight,
     of alpha = 0, and the correlation of the picked alpha with the true bearing: a
-    dream a learner can use picks turns that follow the bearing (correlation near 1)."""
+    dream a learner can use picks turns that follow the bearing (correlation near 1).
+    ``by_distance`` splits the picks' and straight driving's success by the target's
+    distance at the start (SWEEP_DISTANCES_M, robot centre to target centre)."""
     score, success = [], []
     for alpha in alphas:
         plans = turn_plans(len(frames), alpha, horizon)
@@ -152,10 +157,17 @@ def turn_sweep(model, mparams, rec: data.Recording, s0, frames, alphas, horizon:
     bearing = np.degrees(start_bearings(rec, frames))
     corr = np.corrcoef(alphas[pick], bearing)[0, 1] if np.std(alphas[pick]) > 0 else 0.0
     straight = int(np.argmin(np.abs(alphas)))
-    return {"alphas_deg": alphas.tolist(), "pick_real_success": float(success[pick, np.arange(len(frames))].mean()),
+    picked = success[pick, np.arange(len(frames))]
+    dist = np.array([np.hypot(*(rec.target_xy[f] - rec.poses[f][:2])) for f in frames])
+    edges = SWEEP_DISTANCES_M + (None,)
+    by_distance = [{"range_m": [lo, hi], "starts": int(m.sum()), "pick_real_success": float(picked[m].mean()),
+                    "straight_real_success": float(success[straight, m].mean())}
+                   for lo, hi in zip(edges[:-1], edges[1:])
+                   for m in [(dist >= lo) & (dist < (np.inf if hi is None else hi))] if m.any()]
+    return {"alphas_deg": alphas.tolist(), "pick_real_success": float(picked.mean()),
             "best_real_success": float(success.max(axis=0).mean()),
             "straight_real_success": float(success[straight].mean()),
-            "pick_bearing_corr": float(corr)}
+            "pick_bearing_corr": float(corr), "by_distance": by_distance}
 
 
 def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZON,
