@@ -158,12 +158,14 @@ def turn_sweep(model, mparams, rec: data.Recording, s0, frames, alphas, horizon:
     corr = np.corrcoef(alphas[pick], bearing)[0, 1] if np.std(alphas[pick]) > 0 else 0.0
     straight = int(np.argmin(np.abs(alphas)))
     picked = success[pick, np.arange(len(frames))]
-    dist = np.array([np.hypot(*(rec.target_xy[f] - rec.poses[f][:2])) for f in frames])
-    edges = SWEEP_DISTANCES_M + (None,)
-    by_distance = [{"range_m": [lo, hi], "starts": int(m.sum()), "pick_real_success": float(picked[m].mean()),
-                    "straight_real_success": float(success[straight, m].mean())}
-                   for lo, hi in zip(edges[:-1], edges[1:])
-                   for m in [(dist >= lo) & (dist < (np.inf if hi is None else hi))] if m.any()]
+    dist = np.linalg.norm(rec.target_xy[frames] - rec.poses[frames, :2], axis=1)
+    by_distance = []
+    for lo, hi in zip(SWEEP_DISTANCES_M, SWEEP_DISTANCES_M[1:] + (None,)):
+        m = (dist >= lo) & (dist < (np.inf if hi is None else hi))
+        if m.any():
+            by_distance.append({"range_m": [lo, hi], "starts": int(m.sum()),
+                                "pick_real_success": float(picked[m].mean()),
+                                "straight_real_success": float(success[straight, m].mean())})
     return {"alphas_deg": alphas.tolist(), "pick_real_success": float(picked.mean()),
             "best_real_success": float(success.max(axis=0).mean()),
             "straight_real_success": float(success[straight].mean()),
