@@ -51,6 +51,39 @@ def test_the_penalty_charges_each_taken_step_its_spread():
     np.testing.assert_array_equal(plain.rewards, [[-1, -1, 100, 0], [-1, -1, -1, -1]])
 
 
+class AimingModel(CountingModel):
+    """CountingModel whose state (B, 5) also carries the target's (forward, left)
+    offset and its in-view logit, held fixed, read back by the target head P."""
+
+    class cfg:
+        target_view = True
+
+    def step(self, params, s, a):
+        return s + jnp.array([1.0, 0.0, 0.0, 0.0, 0.0])
+
+    def target_position(self, params, s):
+        return s[:, 2:4]
+
+    def target_view_logit(self, params, s):
+        return s[:, 4]
+
+
+def test_aim_charges_each_taken_step_the_dreamed_bearing_of_the_target():
+    """aim w: r_t - w [v |atan2(left, forward)| + (1 - v) pi/2] of P(s_t+1) on the steps
+    taken; v the in-view probability."""
+    big = 50.0  # in view for sure (sigmoid 1), -big: out of view
+    s0 = jnp.array([[0.0, 3.0, 1.0, 1.0, big], [0.0, 9.0, 2.0, 0.0, big], [0.0, 9.0, 1.0, -np.sqrt(3.0), big],
+                    [0.0, 9.0, 2.0, 0.0, -big], [0.0, 9.0, 1.0, 1.0, 0.0]])
+    d = R.rollout(AimingModel(), None, forward, None, make_key(0), s0, horizon=4, aim=2.0)
+    q, t, h = 2.0 * np.pi / 4, 2.0 * np.pi / 3, 2.0 * np.pi / 2  # 45 and 60 degrees off either side; out of view
+    mid = 0.5 * q + 0.5 * h  # v = 1/2
+    np.testing.assert_allclose(d.rewards, [[-1 - q, -1 - q, 100 - q, 0], [-1] * 4, [-1 - t] * 4, [-1 - h] * 4,
+                                           [-1 - mid] * 4], atol=1e-5)
+    np.testing.assert_allclose(R.aim_cost(AimingModel(), None, s0), np.array([q, 0, t, h, mid]) / 2.0, atol=1e-6)
+    with pytest.raises(ValueError, match="aim > 0 needs the approach task"):
+        R.rollout(AimingModel(), None, forward, None, make_key(0), s0, horizon=4, task="avoid", aim=2.0)
+
+
 def test_avoid_reward_is_speed_in_metres_and_minus_100_at_the_goal():
     s0 = jnp.array([[0.0, 2.0]])
     d = R.rollout(CountingModel(), None, forward, None, make_key(0), s0, horizon=4, task="avoid")

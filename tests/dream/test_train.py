@@ -143,7 +143,7 @@ def test_multi_step_terms_follow_the_open_loop_dream(trained, tiny_recording, tm
     sse = lambda x, y: jnp.sum((x - y) ** 2, axis=(1, 2, 3)).mean()
     want = (sse(f2, enc(i_more[:, 0])) + sse(f3, enc(i_more[:, 1]))) / 2
     np.testing.assert_allclose(state, want, rtol=1e-5)
-    assert np.isfinite(goal) and goal > 0 and pos == 0.0
+    assert np.isfinite(goal) and goal > 0 and pos == (0.0, 0.0)
     run = str(tmp_path / "k3")
     train.train(run, tiny_cfg(tiny_recording, "train.epochs=1", "train.rollout_steps=3"), progress=False)
     last = json.load(open(os.path.join(run, "metrics.json")))["epochs"][-1]["train"]
@@ -365,6 +365,49 @@ def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, tm
                      ["target_pos"])(params)
     for part in ("encoder", "transition", "target_head"):
         assert float(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(grads[part]))) > 0, part
+
+
+def test_target_view_head_learns_whether_the_target_is_in_view(tiny_recording, tmp_path):
+    """train.target_view_weight: P's third column is a logit of the in-view label,
+    trained with a logistic loss on every frame (in view or not) of Enc(I_t), f and the
+    open-loop predictions; the position loss is unchanged."""
+    cfg = tiny_cfg(tiny_recording, "train.epochs=2", "train.rollout_steps=3", "train.target_pos_weight=10",
+                   "train.target_view_weight=5")
+    run = str(tmp_path / "tv")
+    train.train(run, cfg, progress=False)
+    model, params, saved = train.load_run(run)
+    assert saved.model.target_view and params["target_head"]["fc"]["kernel"].shape == (8 * 2 * 2, 3)
+    epochs = json.load(open(os.path.join(run, "metrics.json")))["epochs"]
+    assert epochs[1]["train"]["target_view"] < epochs[0]["train"]["target_view"]
+
+    rec = train.data.load(tiny_recording)
+    idx = rec.window_pairs(3)[:4]
+    batch, rel = rec.pairs(idx, k=3), train._rel(rec, saved, idx)
+    rel[:, :, 2] = np.arange(16).reshape(4, 4) % 3 > 0
+    named = train.joint_loss(model, saved.train, params, make_key(1), batch, 1.0, rel=rel)[1]
+    i_t, a_t, _, _, a_more, _, _ = batch
+    mu = model.state(params, i_t)
+    s = mu + jnp.exp(0.5 * model.encode(params, i_t)[1]) * jax.random.normal(make_key(1), mu.shape)
+    f1 = model.step(params, s, a_t)
+    f2 = model.step(params, f1, a_more[:, 0])
+    f3 = model.step(params, f2, a_more[:, 1])
+    v = lambda j: rel[:, j, 2]
+
+    def bce(x, j):
+        z = model.target_view_logit(params, x)
+        return jnp.mean(v(j) * jax.nn.softplus(-z) + (1 - v(j)) * jax.nn.softplus(z))
+
+    np.testing.assert_allclose(named["target_view"], bce(mu, 0) + bce(f1, 1) + (bce(f2, 2) + bce(f3, 3)) / 2,
+                               rtol=1e-4)
+    err = lambda x, j: jnp.mean(v(j) * jnp.sum((model.target_position(params, x) - rel[:, j, :2]) ** 2, -1))
+    np.testing.assert_allclose(named["target_pos"], err(mu, 0) + err(f1, 1) + (err(f2, 2) + err(f3, 3)) / 2,
+                               rtol=1e-4)
+    no_view = dataclasses.replace(saved.train, target_view_weight=0.0)
+    plain = train.joint_loss(model, no_view, params, make_key(1), batch, 1.0, rel=rel)[1]
+    np.testing.assert_allclose(named["loss"] - plain["loss"], 5 * named["target_view"], rtol=1e-4)
+    for bad in ("train.target_view_weight=-1", "train.target_pos_weight=0"):
+        with pytest.raises(train.TrainingError, match="target_view_weight must be >= 0 and needs"):
+            train.prepare(tiny_cfg(tiny_recording, "train.target_view_weight=1", bad), rec)
 
 
 def test_target_pos_weight_needs_poses_and_a_plain_variant(tiny_recording):

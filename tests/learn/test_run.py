@@ -111,6 +111,28 @@ def test_the_penalty_lowers_each_dreamed_return_by_lambda_times_the_spread(algo)
         assert out[5.0]["return"] < out[0.0]["return"] - 0.1
 
 
+@pytest.mark.parametrize("algo", ["actor-critic", "cmaes"])
+def test_aim_lowers_each_dreamed_return_by_the_bearing_cost(algo):
+    """aim w with a target head: the same dream (same key, same first policy), every
+    return lower, for the gradient learners and CMA-ES alike."""
+    from dreamjax.learn import actor_critic, cmaes
+    from dreamjax.model.dreaming import DreamingModel
+    from dreamjax.rng import make_key
+    from tests.conftest import tiny_train_cfg
+
+    model = DreamingModel(dataclasses.replace(tiny_train_cfg("", "model.target_head=true", "model.target_view=true").model, image_size=32))
+    mparams = model.init(make_key(0))
+    s0 = jax.random.normal(make_key(1), (8, *model.cfg.state_shape()))
+    maker = actor_critic.make if algo == "actor-critic" else cmaes.make
+    out = {}
+    for w in (0.0, 5.0):
+        learner = maker(model, mparams, cfg("unused", algo, f"aim={w}"))
+        _, out[w] = jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0)
+    assert out[5.0]["return"] < out[0.0]["return"] - 0.1
+    if algo == "actor-critic":
+        assert out[5.0]["length"] == out[0.0]["length"] and out[5.0]["goal_rate"] == out[0.0]["goal_rate"]
+
+
 def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
     with pytest.raises(ValueError, match="algo must be one of"):
         LearnConfig(algo="dqn")
@@ -119,6 +141,13 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
     with pytest.raises(run.LearnError, match="model.ensemble=1"):
         run.learn(str(tmp_path / "pen"), cfg(tiny_run, "reinforce", "penalty=1"), progress=False)
     assert not os.path.exists(tmp_path / "pen")
+    with pytest.raises(ValueError, match="aim=1.0 is an approach cost"):
+        cfg(tiny_run, "reinforce", "task=avoid", "aim=1")
+    with pytest.raises(ValueError, match="aim must be >= 0"):
+        cfg(tiny_run, "reinforce", "aim=-1")
+    with pytest.raises(run.LearnError, match="has no in-view output; train one with --set train.target_pos_weight"):
+        run.learn(str(tmp_path / "aim"), cfg(tiny_run, "reinforce", "aim=1"), progress=False)
+    assert not os.path.exists(tmp_path / "aim")
     with pytest.raises(ValueError, match="rl.batch must be >= 1"):
         cfg(tiny_run, "reinforce", "rl.batch=0")
     assert main(["learn", "--model", str(tmp_path / "nope"), "--algo", "reinforce", "--out", str(tmp_path / "x")]) == 2

@@ -18,6 +18,16 @@ R = d_v (metres) per step, and -100 when H(s_t+1) > 0.5. With a transition ensem
 and ``penalty`` lambda > 0 every step also pays lambda u_t, u_t the members' spread
 (MOPO's uncertainty-penalised reward r - lambda u, Yu et al. 2020), so that a policy
 gains nothing from steering the dream where the members disagree.
+
+With ``aim`` w > 0 (approach; a model whose target head P also tells whether the
+target is in view, ``train.target_view_weight``), every step also pays the aiming cost
+
+    w [v |beta| + (1 - v) pi / 2],   (beta, v) = P's bearing atan2(left, forward) and
+                                     in-view probability on s_t+1,
+
+a dense reward from the learned model for targets so far away that H rarely fires in
+the dream; a target out of view costs as much as one 90 degrees aside, so turning the
+target out of the picture does not pay (beyond the paper; measured in the README).
 """
 
 from __future__ import annotations
@@ -50,6 +60,14 @@ def reward(task: str, hit, action):
     return action[..., 1] / 100.0 - GOAL_REWARD * hit
 
 
+def aim_cost(model: DreamingModel, params, s):
+    """(B,) v |beta| + (1 - v) pi / 2 for states s (B, *state): P's bearing of the
+    target beta (radians) and its in-view probability v."""
+    p = model.target_position(params, s)
+    v = jax.nn.sigmoid(model.target_view_logit(params, s))
+    return v * jnp.abs(jnp.arctan2(p[:, 1], p[:, 0])) + (1.0 - v) * (jnp.pi / 2)
+
+
 class Dream(NamedTuple):
     """One batch of dreamed trajectories. T steps, B trajectories.
 
@@ -80,15 +98,19 @@ class Dream(NamedTuple):
 
 def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizon: int = 30,
             task: str = "approach", actions=None, terminate: bool = True, keep_states: bool = False,
-            penalty: float = 0.0) -> Dream:
+            penalty: float = 0.0, aim: float = 0.0) -> Dream:
     """Dream B trajectories from s0 (B, *state).
 
     ``policy(policy_params, key, s) -> (actions (B, 3) physical, u (B, 3))``; or
     ``actions`` (B, T, 3) to run open loop (then ``policy`` may be None and T is
     taken from ``actions``). ``terminate=False`` runs all T steps regardless of H;
-    ``penalty`` lambda subtracts lambda u_t from every step's reward.
+    ``penalty`` lambda subtracts lambda u_t from every step's reward, ``aim`` w the
+    aiming cost of :func:`aim_cost` (approach only).
     """
     check_task(task)
+    if aim and (task != "approach" or not model.cfg.target_view):
+        raise ValueError("aim > 0 needs the approach task and a model whose target head tells whether the target "
+                         "is in view (train.target_view_weight > 0)")
     b = s0.shape[0]
     if actions is not None:
         horizon = actions.shape[1]
@@ -109,7 +131,10 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
         s_next, g, u_t = model.dream_step(params, s, a)
         hit = g > GOAL_THRESHOLD
         m = alive.astype(jnp.float32)
-        r = (reward(task, hit, a) - penalty * u_t) * m
+        r = reward(task, hit, a) - penalty * u_t
+        if aim:
+            r = r - aim * aim_cost(model, params, s_next)
+        r = r * m
         alive_next = alive & ~hit if terminate else alive
         keep = alive.reshape((b,) + (1,) * (s.ndim - 1))
         s_next = jnp.where(keep, s_next, s)

@@ -70,6 +70,7 @@ class TrainConfig:
     bootstrap: bool = False  # model.ensemble > 1: each member's transition sees its own resample (beyond the paper)
     clip_norm: float = 0.0  # c > 0: clip each step's gradient to global norm c (beyond the paper)
     target_pos_weight: float = 0.0  # w > 0: train P, the target's position from encoded and dreamed states (beyond)
+    target_view_weight: float = 0.0  # w > 0: P also tells whether the target is in view, on every frame (beyond)
     mirror: bool = False  # True: reflect a random half of each training batch left-right (beyond the paper)
 
 
@@ -121,7 +122,7 @@ def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: boo
     goal_t+j), so that dreams stay on the encoder's states and R recognises goals in
     dreamed states. Means over the k-1 steps and the members. ``shape`` and
     ``member_w``: see :func:`member_goal_loss`. With ``rel_more`` (B, k-1, 3), P's
-    labels at t+2..t+k, also the mean :func:`member_target_loss` (else 0)."""
+    labels at t+2..t+k, also the means of :func:`member_target_loss` (else 0, 0)."""
     a_more, i_more, g_more = batch[4:]
     b, k1 = a_more.shape[:2]
     x, _ = split_mask(i_more.reshape(b * k1, *i_more.shape[2:]), 0.0)
@@ -131,20 +132,26 @@ def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: boo
     def step(f, inp):
         a, target, label, r = inp
         f = model.step_members(params, f, a)
-        pos = 0.0 if rel_more is None else member_target_loss(model, params, f, r, member_w)
+        pos = (0.0, 0.0) if rel_more is None else member_target_loss(model, params, f, r, member_w)
         return f, (member_state_loss(f, target, member_w),
                    member_goal_loss(model, params, f, label, pos_weight, shape, member_w), pos)
 
     _, (state, goal, pos) = jax.lax.scan(step, f, tuple(jnp.swapaxes(v, 0, 1) for v in (a_more, targets, g_more, rel)))
-    return state.mean(), goal.mean(), pos.mean()
+    return state.mean(), goal.mean(), jax.tree_util.tree_map(jnp.mean, pos)
 
 
 def member_target_loss(model: DreamingModel, params, f, rel, member_w=None):
-    """``train.target_pos_weight``: mean over members and batch of v ||P(f_k) - o||^2,
-    f (K, B, *state), rel (B, 3) = (offset o (2,), in view v) (:func:`target_labels`);
-    the gradient reaches the states, so whatever produced them learns to keep the target."""
+    """``train.target_pos_weight`` and ``target_view_weight``: (mean over members and
+    batch of v ||P(f_k) - o||^2, and of P's in-view logistic loss against v, 0 without
+    ``model.target_view``), f (K, B, *state), rel (B, 3) = (offset o (2,), in view v)
+    (:func:`target_labels`); the gradient reaches the states, so whatever produced them
+    learns to keep the target."""
+    w = 1.0 if member_w is None else member_w
     sse = jax.vmap(lambda x: jnp.sum((model.target_position(params, x) - rel[:, :2]) ** 2, axis=-1))(f)
-    return jnp.mean((1.0 if member_w is None else member_w) * rel[:, 2] * sse)
+    if not model.cfg.target_view:
+        return jnp.mean(w * rel[:, 2] * sse), 0.0
+    logits = jax.vmap(lambda x: model.target_view_logit(params, x))(f)
+    return jnp.mean(w * rel[:, 2] * sse), _weighted_bce(logits, rel[:, 2], 1.0, w)
 
 
 def member_state_loss(f, target, member_w=None):
@@ -170,7 +177,8 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     with uint8 images (B, S, S, 3); ``member_w`` (K, B) weighs each transition
     member's examples (``train.bootstrap``); ``rel`` (B, k+1, 3), P's labels at t..t+k
     (:func:`target_labels`), adds ``train.target_pos_weight`` times P's loss on Enc(I_t) and on
-    every predicted state. Returns (loss, named losses)."""
+    every predicted state (and ``train.target_view_weight`` times its in-view loss).
+    Returns (loss, named losses)."""
     i_t, a_t, i_t1, g_t1 = batch[:4]
     (x_t, w_t), (x_t1, w_t1) = split_mask(i_t, tc.target_weight), split_mask(i_t1, tc.target_weight)
     sg = jax.lax.stop_gradient
@@ -208,16 +216,20 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
             member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
         loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + tc.goal_weight * goal
         named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
-    rollout_pos = 0.0
+    rollout_pos = (0.0, 0.0)
     if len(batch) > 4:
         named["rollout_state"], named["rollout_goal"], rollout_pos = rollout_terms(
             model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w,
             None if rel is None else rel[:, 2:])
         loss = loss + tc.future_weight * named["rollout_state"] + tc.goal_weight * named["rollout_goal"]
     if rel is not None:
-        named["target_pos"] = member_target_loss(model, params, mu[None], rel[:, 0]) + \
-            member_target_loss(model, params, fk, rel[:, 1], member_w) + rollout_pos
+        parts = (member_target_loss(model, params, mu[None], rel[:, 0]),
+                 member_target_loss(model, params, fk, rel[:, 1], member_w), rollout_pos)
+        named["target_pos"] = sum(p[0] for p in parts)
         loss = loss + tc.target_pos_weight * named["target_pos"]
+        if model.cfg.target_view:
+            named["target_view"] = sum(p[1] for p in parts)
+            loss = loss + tc.target_view_weight * named["target_view"]
     return loss, {"loss": loss, **named}
 
 
@@ -468,13 +480,17 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
                             f"has none it applies to")
     if cfg.train.target_pos_weight < 0:
         raise TrainingError(f"train.target_pos_weight must be >= 0, got {cfg.train.target_pos_weight}")
+    if cfg.train.target_view_weight < 0 or (cfg.train.target_view_weight and not cfg.train.target_pos_weight):
+        raise TrainingError(f"train.target_view_weight must be >= 0 and needs train.target_pos_weight > 0 (P), got "
+                            f"{cfg.train.target_view_weight} with {cfg.train.target_pos_weight}")
     if cfg.train.target_pos_weight:
         if cfg.model.variant in ("tsd", "e2c"):
             raise TrainingError(f"train.target_pos_weight is not implemented for model.variant={cfg.model.variant}")
         if rec.poses is None or not np.isfinite(rec.target_xy).all():
             raise TrainingError(f"{rec.root}: train.target_pos_weight needs every frame's pose and target position "
                                 f"(fields 'poses' and 'target_xy'); this recording lacks some")
-        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, target_head=True))
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, target_head=True,
+                                                                 target_view=cfg.train.target_view_weight > 0))
     if cfg.train.bootstrap and (cfg.model.ensemble < 2 or cfg.model.variant == "tsd"):
         raise TrainingError(f"train.bootstrap resamples the data per transition member: it needs model.ensemble "
                             f">= 2 (got {cfg.model.ensemble}) and a variant other than tsd (got {cfg.model.variant})")

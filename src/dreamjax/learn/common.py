@@ -68,7 +68,10 @@ class LearnConfig:
     random / real / combined (a fraction ``mix`` of random starts; Table III);
     ``hidden`` the actor's and critic's hidden width (the paper does not give it);
     ``penalty`` lambda, with an ensemble model, the uncertainty penalty of the dreamed
-    rewards of REINFORCE, actor-critic and CMA-ES (``dream.rollout``; beyond the paper)."""
+    rewards of REINFORCE, actor-critic and CMA-ES (``dream.rollout``; beyond the paper);
+    ``aim`` w, with a model whose target head P tells whether the target is in view,
+    the dense aiming cost per dreamed approach step of REINFORCE, actor-critic and
+    CMA-ES (``dream.rollout.aim_cost``; beyond the paper)."""
 
     model: str = ""
     algo: str = "actor-critic"
@@ -78,6 +81,7 @@ class LearnConfig:
     seed: int = 0
     hidden: int = 32
     penalty: float = 0.0
+    aim: float = 0.0
     rl: RLConfig = RLConfig()
     cmaes: CMAESConfig = CMAESConfig()
     mpc: MPCConfig = MPCConfig()
@@ -90,6 +94,10 @@ class LearnConfig:
             raise ValueError(f"starts must be one of {R.STARTS}, got {self.starts!r}")
         if not self.penalty >= 0.0:
             raise ValueError(f"penalty must be >= 0, got {self.penalty}")
+        if not self.aim >= 0.0:
+            raise ValueError(f"aim must be >= 0, got {self.aim}")
+        if self.aim and self.task != "approach":
+            raise ValueError(f"aim={self.aim} is an approach cost (the target's bearing); the task is {self.task!r}")
         if not 0.0 <= self.mix <= 1.0:
             raise ValueError(f"mix must be in [0, 1], got {self.mix}")
         if self.cmaes.form not in ("auto", "sep", "full"):
@@ -154,7 +162,7 @@ def gradient_learner(model, mparams, cfg: LearnConfig, loss_fn, critic: bool) ->
 
     def update(key, state, s0):
         d = R.rollout(model, mparams, P.sample, state["params"]["actor"], key, s0, rl.horizon, cfg.task,
-                      keep_states=True, penalty=cfg.penalty)
+                      keep_states=True, penalty=cfg.penalty, aim=cfg.aim)
         (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"], d, rl.gamma)
         updates, opt_state = opt.update(grads, state["opt_state"], state["params"])
         params = optax.apply_updates(state["params"], updates)

@@ -30,7 +30,9 @@ Also beyond the paper, ``target_head`` adds P, a linear read-out of the target's
 position in the robot's frame from the state, trained on encoded and on predicted
 states (``train.target_pos_weight``) so that the encoder and the transition keep
 where a small target lies (an auxiliary task, as UNREAL, Jaderberg et al. 2017).
-Dreams and policies never use P; it only shapes the states they run on.
+``target_view`` gives P a third output, the logit that the target is in view
+(``train.target_view_weight``). The dream's rewards use P only when a learner asks
+for the aiming cost (``aim``, ``dream.rollout``).
 
 ``transition_residual`` (beyond the paper) makes f(s, a) = s + F([s, G(a)]): keeping
 the state is then the default, and F learns only what an action changes, as the
@@ -81,6 +83,7 @@ class ModelConfig:
     fast: bool = True
     ensemble: int = 1
     target_head: bool = False
+    target_view: bool = False
     transition_residual: bool = False
 
     def __post_init__(self):
@@ -286,11 +289,14 @@ class Reward(nn.Module):
 class TargetHead(nn.Module):
     """P: state (B, *state) -> the target's position in the robot's frame (B, 2),
     (forward, left) in units of ``TARGET_SCALE_M``: one dense layer on the flattened
-    state, so what it reads is linearly present in the state."""
+    state, so what it reads is linearly present in the state. With ``view`` a third
+    column is the logit that the target lies in the camera's field of view."""
+
+    view: bool = False
 
     @nn.compact
     def __call__(self, s):
-        return nn.Dense(2, name="fc")(s.reshape(s.shape[0], -1))
+        return nn.Dense(3 if self.view else 2, name="fc")(s.reshape(s.shape[0], -1))
 
 
 TARGET_SCALE_M = 3.0  # P's unit; the office is 6 m x 5 m
@@ -308,7 +314,7 @@ class DreamingModel:
         self.encoder, self.reward = Encoder(cfg), Reward(cfg)
         self.transition = LocallyLinear(cfg) if cfg.variant == "e2c" else Transition(cfg)
         self.decoder = Decoder(cfg) if cfg.has_decoder else None
-        self.target_head = TargetHead() if cfg.target_head else None
+        self.target_head = TargetHead(cfg.target_view) if cfg.target_head else None
         self.features = pretrained.load_features(cfg.features) if cfg.variant == "imagenet" else None
 
     def init(self, key) -> dict:
@@ -419,7 +425,11 @@ class DreamingModel:
 
     def target_position(self, params, s):
         """P(s): (B, *state) -> (B, 2), the target's (forward, left) offset / TARGET_SCALE_M."""
-        return self.target_head.apply({"params": params["target_head"]}, s)
+        return self.target_head.apply({"params": params["target_head"]}, s)[:, :2]
+
+    def target_view_logit(self, params, s):
+        """(B,) the logit that the target is in view in s (``model.target_view``)."""
+        return self.target_head.apply({"params": params["target_head"]}, s)[:, 2]
 
     def goal_prob(self, params, s):
         """H(s): the goal probability (B,)."""
