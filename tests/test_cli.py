@@ -76,9 +76,10 @@ def test_evaluate_model_compares_the_dreamed_plans(tiny_run, eval_recording, tmp
     assert img.shape[0] > 3 * 2 * 2 * 32 and img.shape[1] > 13 * 32  # 3 starts x 2 turns x (real, dream), 13 steps
     assert "oracle margin" in printed and "bearing probe: R^2" in printed and "turn sweep" in printed
     assert "goal recall: 1 steps ahead" in printed and "by the target's distance at the start: " in printed
+    assert "still plan: dreamed goal rate" in printed
     plans = json.load(open(out))["plans"]
     assert plans["data"] == eval_recording
-    assert set(plans) >= {"constant", "oracle", "oracle_margin", "starts", "turn_sweep"}
+    assert set(plans) >= {"constant", "oracle", "still", "oracle_margin", "starts", "turn_sweep"}
     probe = plans["bearing_probe"]
     assert probe["fit_starts"] > 0 and probe["test_starts"] == plans["starts"] and 0 <= probe["sign_accuracy"] <= 1
     assert set(probe["dream"]) == {"1", "4", "8"} and "where the target is in view: step 1 R^2" in printed

@@ -102,6 +102,10 @@ def cmd_evaluate_model(args):
             spread = f", spread {r['dream_spread']:.3g}/step" if cfg.model.ensemble > 1 else ""
             print(f"{name + ' plan':>15}: dreamed return {r['dream_return']:7.2f}, dreamed goal rate "
                   f"{r['dream_goal_rate']:.2f}{seen}{spread}, real success {100 * r['real_success']:.0f}%")
+        still = plans["still"]
+        spread = f", spread {still['dream_spread']:.3g}/step" if cfg.model.ensemble > 1 else ""
+        print(f"{'still plan':>15}: dreamed goal rate {still['dream_goal_rate']:.2f}{spread} (standing still never "
+              f"reaches the target: each of these goals is false, and a learner can collect it)")
         if "goal_recall" in plans["oracle"]:
             pct = lambda r: "n/a" if r["recall"] is None else f"{100 * r['recall']:.0f}% of {r['plans']}"
             lead = ", ".join(f"{k} steps ahead {pct(r)}" for k, r in plans["oracle"]["goal_recall"].items())

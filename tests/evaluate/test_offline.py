@@ -108,6 +108,8 @@ def test_plan_check_compares_the_dreamed_plans(constant, eval_recording):
         assert -30.0 <= out[name]["dream_return"] <= 100.0
         assert 0.0 <= out[name]["real_view_goal_rate"] <= 1.0
         assert out[name]["dream_spread"] == 0.0  # a single model's members cannot disagree
+    assert 0.0 <= out["still"]["dream_goal_rate"] <= 1.0 and out["still"]["dream_spread"] == 0.0
+    assert -30.0 <= out["still"]["dream_return"] <= 100.0
     assert set(out["oracle"]["goal_recall"]) == {str(k) for k in offline.GOAL_LEADS}
     assert "goal_recall" not in out["constant"]
     sweep = out["turn_sweep"]
@@ -169,6 +171,7 @@ def test_plan_check_applies_h_to_the_real_views(constant, eval_recording):
             **mparams["reward"][last], "bias": mparams["reward"][last]["bias"] + bias}}}
         out = offline.plan_check(model, forced, rec)
         assert out["constant"]["real_view_goal_rate"] == rate and out["oracle"]["real_view_goal_rate"] == rate
+        assert out["still"]["dream_goal_rate"] == rate
     elsewhere = dataclasses.replace(rec, manifest={**rec.manifest, "source": "import"})
     assert "real_view_goal_rate" not in offline.plan_check(model, mparams, elsewhere)["oracle"]
 

@@ -189,8 +189,11 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
     there but not in the dream: the transition loses the way; low in both: the
     state or R does not see the goal.
 
-    ``turn_sweep`` adds the dream's own choice among turn-then-drive plans
-    (:func:`turn_sweep` over ``alphas``)."""
+    ``still`` dreams standing still (every action zero) from the same starts: for real
+    it never reaches the target, so every goal the dream finds there is false, and a
+    learner can collect it by acting so that the world barely moves (model
+    exploitation). ``turn_sweep`` adds the dream's own choice among turn-then-drive
+    plans (:func:`turn_sweep` over ``alphas``)."""
     frames = start_frames(rec)
     radii = target_radii(rec)
     s0 = model.state(mparams, jnp.asarray(rec.images[frames]))
@@ -219,6 +222,10 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
                 out[name]["goal_recall"] = goal_recall(model, mparams, states, plans)
     if world is not None:
         world.close()
+    d = R.rollout(model, mparams, None, None, make_key(0), s0, actions=jnp.zeros((len(frames), horizon, 3)))
+    out["still"] = {"dream_return": float(d.returns.mean()),
+                    "dream_goal_rate": float(np.mean((np.asarray(d.goal[:, 1:]) > R.GOAL_THRESHOLD).any(axis=1))),
+                    "dream_spread": float(d.spread_per_step)}
     out["turn_sweep"] = turn_sweep(model, mparams, rec, s0, frames, alphas, horizon)
     out["oracle_margin"] = out["oracle"]["dream_return"] - out["constant"]["dream_return"]
     return out
