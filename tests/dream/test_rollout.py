@@ -80,8 +80,24 @@ def test_aim_charges_each_taken_step_the_dreamed_bearing_of_the_target():
     np.testing.assert_allclose(d.rewards, [[-1 - q, -1 - q, 100 - q, 0], [-1] * 4, [-1 - t] * 4, [-1 - h] * 4,
                                            [-1 - mid] * 4], atol=1e-5)
     np.testing.assert_allclose(R.aim_cost(AimingModel(), None, s0), np.array([q, 0, t, h, mid]) / 2.0, atol=1e-6)
-    with pytest.raises(ValueError, match="aim > 0 needs the approach task"):
+    with pytest.raises(ValueError, match="aim > 0 and reach > 0 need the approach task"):
         R.rollout(AimingModel(), None, forward, None, make_key(0), s0, horizon=4, task="avoid", aim=2.0)
+
+
+def test_reach_counts_a_goal_only_where_the_target_head_agrees():
+    """reach d: H's goal counts only where P puts the target in view within d metres
+    (P's unit is TARGET_SCALE_M); elsewhere the dream goes on as if H had not fired."""
+    u = 1.0 / R.TARGET_SCALE_M  # one metre in P's units
+    s0 = jnp.array([[0.0, 2.0, 0.5 * u, 0.0, 50.0],    # near and in view: the goal counts at step 2
+                    [0.0, 2.0, 2.0 * u, 0.0, 50.0],    # H fires, but P puts the target 2 m away
+                    [0.0, 2.0, 0.5 * u, 0.0, -50.0],   # near, but out of view
+                    [0.0, 0.0, 2.0 * u, 0.0, 50.0]])   # H fires at the start, P disagrees: it is no goal
+    d = R.rollout(AimingModel(), None, forward, None, make_key(0), s0, horizon=3, reach=1.0)
+    np.testing.assert_array_equal(d.mask, [[1, 1, 0], [1, 1, 1], [1, 1, 1], [1, 1, 1]])
+    np.testing.assert_array_equal(d.rewards, [[-1, 100, 0], [-1, -1, -1], [-1, -1, -1], [-1, -1, -1]])
+    np.testing.assert_array_equal(d.goal, [[0, 0, 1, 1], [0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]])
+    plain = R.rollout(AimingModel(), None, forward, None, make_key(0), s0, horizon=3)
+    np.testing.assert_array_equal(plain.returns, [99, 99, 99, 0])
 
 
 def test_avoid_reward_is_speed_in_metres_and_minus_100_at_the_goal():

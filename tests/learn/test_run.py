@@ -131,6 +131,21 @@ def test_aim_lowers_each_dreamed_return_by_the_bearing_cost(algo):
     assert out[5.0]["return"] < out[0.0]["return"] - 0.1
     if algo == "actor-critic":
         assert out[5.0]["length"] == out[0.0]["length"] and out[5.0]["goal_rate"] == out[0.0]["goal_rate"]
+    # reach: a goal needs P's agreement; the largest reach counts H's goals alone, none counts none
+    last = sorted(mparams["reward"])[-1]
+    head = mparams["target_head"]["fc"]
+    fires = {**mparams, "reward": {**mparams["reward"], last: {  # H fires and P says "in view" everywhere
+        **mparams["reward"][last], "bias": mparams["reward"][last]["bias"] + 1e4}},
+        "target_head": {"fc": {**head, "bias": head["bias"].at[2].add(1e4)}}}
+    horizon = 5 if algo == "actor-critic" else 4  # SMALL's rl.horizon and cmaes.horizon
+    seen = {}
+    for d in (1e9, 1e-9):
+        learner = maker(model, fires, cfg("unused", algo, f"reach={d}"))
+        _, seen[d] = jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0)
+    assert seen[1e9]["return"] == 0.0  # every start is an agreed goal: no step is taken
+    assert seen[1e-9]["return"] == -horizon  # no goal is ever agreed
+    if algo == "actor-critic":
+        assert seen[1e-9]["length"] == horizon and seen[1e-9]["goal_rate"] == 0.0
 
 
 def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
@@ -141,13 +156,14 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
     with pytest.raises(run.LearnError, match="model.ensemble=1"):
         run.learn(str(tmp_path / "pen"), cfg(tiny_run, "reinforce", "penalty=1"), progress=False)
     assert not os.path.exists(tmp_path / "pen")
-    with pytest.raises(ValueError, match="aim=1.0 is an approach cost"):
-        cfg(tiny_run, "reinforce", "task=avoid", "aim=1")
-    with pytest.raises(ValueError, match="aim must be >= 0"):
-        cfg(tiny_run, "reinforce", "aim=-1")
-    with pytest.raises(run.LearnError, match="has no in-view output; train one with --set train.target_pos_weight"):
-        run.learn(str(tmp_path / "aim"), cfg(tiny_run, "reinforce", "aim=1"), progress=False)
-    assert not os.path.exists(tmp_path / "aim")
+    for name in ("aim", "reach"):
+        with pytest.raises(ValueError, match=f"{name}=1.0 reads where the approach target is"):
+            cfg(tiny_run, "reinforce", "task=avoid", f"{name}=1")
+        with pytest.raises(ValueError, match=f"{name} must be >= 0"):
+            cfg(tiny_run, "reinforce", f"{name}=-1")
+        with pytest.raises(run.LearnError, match="has no in-view output; train one with --set train.target_pos"):
+            run.learn(str(tmp_path / name), cfg(tiny_run, "reinforce", f"{name}=1"), progress=False)
+        assert not os.path.exists(tmp_path / name)
     with pytest.raises(ValueError, match="rl.batch must be >= 1"):
         cfg(tiny_run, "reinforce", "rl.batch=0")
     assert main(["learn", "--model", str(tmp_path / "nope"), "--algo", "reinforce", "--out", str(tmp_path / "x")]) == 2

@@ -28,6 +28,13 @@ target is in view, ``train.target_view_weight``), every step also pays the aimin
 a dense reward from the learned model for targets so far away that H rarely fires in
 the dream; a target out of view costs as much as one 90 degrees aside, so turning the
 target out of the picture does not pay (beyond the paper; measured in the README).
+
+With ``reach`` d > 0 (the same kind of model) a goal also needs P to agree: H counts
+only where P puts the target in view (v > 0.5) and within d metres of the robot's
+centre; elsewhere the dream's goal probability is 0 and the dream goes on. Learners
+otherwise find actions under which H alone fires in the dream but the robot barely
+moves (measured in the README); fooling two heads trained on different labels at once
+is harder (beyond the paper, as the ensemble's every-member rule).
 """
 
 from __future__ import annotations
@@ -38,7 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dreamjax.model.dreaming import DreamingModel
+from dreamjax.model.dreaming import TARGET_SCALE_M, DreamingModel
 from dreamjax.rng import make_key
 
 TASKS = ("approach", "avoid")
@@ -58,6 +65,14 @@ def reward(task: str, hit, action):
     if task == "approach":
         return jnp.where(hit, GOAL_REWARD, -1.0)
     return action[..., 1] / 100.0 - GOAL_REWARD * hit
+
+
+def agreed_goal(model: DreamingModel, params, s, g, reach: float):
+    """(B,) H's goal probabilities g where P puts the target in view and within
+    ``reach`` metres in s (B, *state), else 0."""
+    p = model.target_position(params, s) * TARGET_SCALE_M
+    near = (jnp.linalg.norm(p, axis=-1) < reach) & (model.target_view_logit(params, s) > 0.0)
+    return jnp.where(near, g, 0.0)
 
 
 def aim_cost(model: DreamingModel, params, s):
@@ -98,19 +113,21 @@ class Dream(NamedTuple):
 
 def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizon: int = 30,
             task: str = "approach", actions=None, terminate: bool = True, keep_states: bool = False,
-            penalty: float = 0.0, aim: float = 0.0) -> Dream:
+            penalty: float = 0.0, aim: float = 0.0, reach: float = 0.0) -> Dream:
     """Dream B trajectories from s0 (B, *state).
 
     ``policy(policy_params, key, s) -> (actions (B, 3) physical, u (B, 3))``; or
     ``actions`` (B, T, 3) to run open loop (then ``policy`` may be None and T is
     taken from ``actions``). ``terminate=False`` runs all T steps regardless of H;
     ``penalty`` lambda subtracts lambda u_t from every step's reward, ``aim`` w the
-    aiming cost of :func:`aim_cost` (approach only).
+    aiming cost of :func:`aim_cost` (approach only); ``reach`` d > 0 counts a goal only
+    where P agrees (:func:`agreed_goal`).
     """
     check_task(task)
-    if aim and (task != "approach" or not model.cfg.target_view):
-        raise ValueError("aim > 0 needs the approach task and a model whose target head tells whether the target "
-                         "is in view (train.target_view_weight > 0)")
+    if (aim or reach) and (task != "approach" or not model.cfg.target_view):
+        raise ValueError("aim > 0 and reach > 0 need the approach task and a model whose target head tells whether "
+                         "the target is in view (train.target_view_weight > 0)")
+    goal_prob = lambda s, g: agreed_goal(model, params, s, g, reach) if reach else g
     b = s0.shape[0]
     if actions is not None:
         horizon = actions.shape[1]
@@ -118,7 +135,7 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
     else:
         xs = None
     keys = jax.random.split(key, horizon)
-    g0 = model.goal_prob(params, s0)
+    g0 = goal_prob(s0, model.goal_prob(params, s0))
     alive0 = (g0 <= GOAL_THRESHOLD) if terminate else jnp.ones((b,), bool)
 
     def step(carry, inp):
@@ -129,6 +146,7 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
         else:
             a, u = given, jnp.zeros_like(given)
         s_next, g, u_t = model.dream_step(params, s, a)
+        g = goal_prob(s_next, g)
         hit = g > GOAL_THRESHOLD
         m = alive.astype(jnp.float32)
         r = reward(task, hit, a) - penalty * u_t

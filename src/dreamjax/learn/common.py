@@ -71,7 +71,9 @@ class LearnConfig:
     rewards of REINFORCE, actor-critic and CMA-ES (``dream.rollout``; beyond the paper);
     ``aim`` w, with a model whose target head P tells whether the target is in view,
     the dense aiming cost per dreamed approach step of REINFORCE, actor-critic and
-    CMA-ES (``dream.rollout.aim_cost``; beyond the paper)."""
+    CMA-ES (``dream.rollout.aim_cost``; beyond the paper); ``reach`` d > 0 metres, with
+    the same kind of model, counts a dreamed goal of those learners only where P puts
+    the target in view within d m (``dream.rollout.agreed_goal``; beyond the paper)."""
 
     model: str = ""
     algo: str = "actor-critic"
@@ -82,6 +84,7 @@ class LearnConfig:
     hidden: int = 32
     penalty: float = 0.0
     aim: float = 0.0
+    reach: float = 0.0
     rl: RLConfig = RLConfig()
     cmaes: CMAESConfig = CMAESConfig()
     mpc: MPCConfig = MPCConfig()
@@ -94,10 +97,11 @@ class LearnConfig:
             raise ValueError(f"starts must be one of {R.STARTS}, got {self.starts!r}")
         if not self.penalty >= 0.0:
             raise ValueError(f"penalty must be >= 0, got {self.penalty}")
-        if not self.aim >= 0.0:
-            raise ValueError(f"aim must be >= 0, got {self.aim}")
-        if self.aim and self.task != "approach":
-            raise ValueError(f"aim={self.aim} is an approach cost (the target's bearing); the task is {self.task!r}")
+        for name, v in (("aim", self.aim), ("reach", self.reach)):
+            if not v >= 0.0:
+                raise ValueError(f"{name} must be >= 0, got {v}")
+            if v and self.task != "approach":
+                raise ValueError(f"{name}={v} reads where the approach target is; the task is {self.task!r}")
         if not 0.0 <= self.mix <= 1.0:
             raise ValueError(f"mix must be in [0, 1], got {self.mix}")
         if self.cmaes.form not in ("auto", "sep", "full"):
@@ -162,7 +166,7 @@ def gradient_learner(model, mparams, cfg: LearnConfig, loss_fn, critic: bool) ->
 
     def update(key, state, s0):
         d = R.rollout(model, mparams, P.sample, state["params"]["actor"], key, s0, rl.horizon, cfg.task,
-                      keep_states=True, penalty=cfg.penalty, aim=cfg.aim)
+                      keep_states=True, penalty=cfg.penalty, aim=cfg.aim, reach=cfg.reach)
         (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"], d, rl.gamma)
         updates, opt_state = opt.update(grads, state["opt_state"], state["params"])
         params = optax.apply_updates(state["params"], updates)

@@ -83,10 +83,10 @@ def learn(out: str, cfg: LearnConfig, resume: bool = False, progress: bool = Tru
     if cfg.penalty and mcfg.model.ensemble < 2:
         raise LearnError(f"penalty={cfg.penalty} weighs the disagreement of a transition ensemble, but {cfg.model} "
                          f"has model.ensemble={mcfg.model.ensemble}; train one with --set model.ensemble=5")
-    if cfg.aim and not mcfg.model.target_view:
-        raise LearnError(f"aim={cfg.aim} reads the target's bearing and whether it is in view from the target head P, "
-                         f"but {cfg.model} has no in-view output; train one with --set train.target_pos_weight=3000 "
-                         "train.target_view_weight=100")
+    if (cfg.aim or cfg.reach) and not mcfg.model.target_view:
+        raise LearnError(f"aim={cfg.aim} and reach={cfg.reach} read where the target is and whether it is in view "
+                         f"from the target head P, but {cfg.model} has no in-view output; train one with --set "
+                         "train.target_pos_weight=3000 train.target_view_weight=100")
     if resume and os.path.exists(cfg_path):
         saved = C.from_dict(LearnConfig, train.read_json(cfg_path)["config"])
         if saved != cfg:
