@@ -331,6 +331,23 @@ def test_target_labels_are_the_targets_offset_in_the_robots_frame(tiny_recording
     np.testing.assert_array_equal(labels[:, 2], [0.0, 1.0])
 
 
+def _head_window(recording, model, params, saved):
+    """Four 3-step windows of ``recording`` with P's labels (some frames marked in view,
+    some not), the joint loss's named terms on them (key 1), and the states P is read
+    on: Enc(I_t), f and the two open-loop predictions, recomputed by hand."""
+    rec = train.data.load(recording)
+    idx = rec.window_pairs(3)[:4]
+    batch, rel = rec.pairs(idx, k=3), train._rel(rec, saved, idx)
+    rel[:, :, 2] = np.arange(16).reshape(4, 4) % 3 > 0
+    named = train.joint_loss(model, saved.train, params, make_key(1), batch, 1.0, rel=rel)[1]
+    i_t, a_t, _, _, a_more, _, _ = batch
+    mu = model.state(params, i_t)
+    s = mu + jnp.exp(0.5 * model.encode(params, i_t)[1]) * jax.random.normal(make_key(1), mu.shape)
+    f1 = model.step(params, s, a_t)
+    f2 = model.step(params, f1, a_more[:, 0])
+    return batch, rel, named, (mu, f1, f2, model.step(params, f2, a_more[:, 1]))
+
+
 def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, tmp_path):
     """train.target_pos_weight: P reads the target's offset from Enc(I_t), from f and from
     each open-loop prediction; its loss is their sum (the rollout's as a mean) and its
@@ -343,18 +360,8 @@ def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, tm
     epochs = json.load(open(os.path.join(run, "metrics.json")))["epochs"]
     assert epochs[1]["train"]["target_pos"] < epochs[0]["train"]["target_pos"]
 
-    rec = train.data.load(tiny_recording)
-    idx = rec.window_pairs(3)[:4]
-    batch, rel = rec.pairs(idx, k=3), train._rel(rec, saved, idx)
+    batch, rel, named, (mu, f1, f2, f3) = _head_window(tiny_recording, model, params, saved)
     assert rel.shape == (4, 4, 3)
-    rel[:, :, 2] = np.arange(16).reshape(4, 4) % 3 > 0  # some frames in view, some not
-    named = train.joint_loss(model, saved.train, params, make_key(1), batch, 1.0, rel=rel)[1]
-    i_t, a_t, _, _, a_more, _, _ = batch
-    mu = model.state(params, i_t)
-    s = mu + jnp.exp(0.5 * model.encode(params, i_t)[1]) * jax.random.normal(make_key(1), mu.shape)
-    f1 = model.step(params, s, a_t)
-    f2 = model.step(params, f1, a_more[:, 0])
-    f3 = model.step(params, f2, a_more[:, 1])
     err = lambda x, j: jnp.mean(rel[:, j, 2] * jnp.sum((model.target_position(params, x) - rel[:, j, :2]) ** 2, -1))
     np.testing.assert_allclose(named["target_pos"], err(mu, 0) + err(f1, 1) + (err(f2, 2) + err(f3, 3)) / 2,
                                rtol=1e-4)
@@ -381,16 +388,7 @@ def test_target_view_head_learns_whether_the_target_is_in_view(tiny_recording, t
     assert epochs[1]["train"]["target_view"] < epochs[0]["train"]["target_view"]
 
     rec = train.data.load(tiny_recording)
-    idx = rec.window_pairs(3)[:4]
-    batch, rel = rec.pairs(idx, k=3), train._rel(rec, saved, idx)
-    rel[:, :, 2] = np.arange(16).reshape(4, 4) % 3 > 0
-    named = train.joint_loss(model, saved.train, params, make_key(1), batch, 1.0, rel=rel)[1]
-    i_t, a_t, _, _, a_more, _, _ = batch
-    mu = model.state(params, i_t)
-    s = mu + jnp.exp(0.5 * model.encode(params, i_t)[1]) * jax.random.normal(make_key(1), mu.shape)
-    f1 = model.step(params, s, a_t)
-    f2 = model.step(params, f1, a_more[:, 0])
-    f3 = model.step(params, f2, a_more[:, 1])
+    batch, rel, named, (mu, f1, f2, f3) = _head_window(tiny_recording, model, params, saved)
     v = lambda j: rel[:, j, 2]
 
     def bce(x, j):

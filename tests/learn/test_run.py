@@ -84,20 +84,26 @@ def test_cli_learn_then_evaluate_constant_and_mpc(tiny_run, eval_recording, tmp_
     assert "success" in capsys.readouterr().out
 
 
+def _untrained_model(*extra):
+    """A freshly initialised tiny dreaming model (32x32 frames) with ``extra`` model
+    overrides, its parameters, and 8 random start states."""
+    from dreamjax.model.dreaming import DreamingModel
+    from dreamjax.rng import make_key
+    from tests.conftest import tiny_train_cfg
+
+    model = DreamingModel(dataclasses.replace(tiny_train_cfg("", *extra).model, image_size=32))
+    return model, model.init(make_key(0)), jax.random.normal(make_key(1), (8, *model.cfg.state_shape()))
+
+
 @pytest.mark.parametrize("algo", ["reinforce", "cmaes"])
 def test_the_penalty_lowers_each_dreamed_return_by_lambda_times_the_spread(algo):
     """penalty lambda with an ensemble: the same dream, each return lower by lambda
     times its summed spread (mean over trajectories), for the gradient learners and
     CMA-ES alike."""
-    from dreamjax.dream import train
     from dreamjax.learn import cmaes, reinforce
-    from dreamjax.model.dreaming import DreamingModel
     from dreamjax.rng import make_key
-    from tests.conftest import tiny_train_cfg
 
-    model = DreamingModel(dataclasses.replace(tiny_train_cfg("", "model.ensemble=2").model, image_size=32))
-    mparams = model.init(make_key(0))
-    s0 = jax.random.normal(make_key(1), (8, *model.cfg.state_shape()))
+    model, mparams, s0 = _untrained_model("model.ensemble=2")
     maker = reinforce.make if algo == "reinforce" else cmaes.make
     out = {}
     for lam in (0.0, 5.0):
@@ -116,13 +122,9 @@ def test_aim_lowers_each_dreamed_return_by_the_bearing_cost(algo):
     """aim w with a target head: the same dream (same key, same first policy), every
     return lower, for the gradient learners and CMA-ES alike."""
     from dreamjax.learn import actor_critic, cmaes
-    from dreamjax.model.dreaming import DreamingModel
     from dreamjax.rng import make_key
-    from tests.conftest import tiny_train_cfg
 
-    model = DreamingModel(dataclasses.replace(tiny_train_cfg("", "model.target_head=true", "model.target_view=true").model, image_size=32))
-    mparams = model.init(make_key(0))
-    s0 = jax.random.normal(make_key(1), (8, *model.cfg.state_shape()))
+    model, mparams, s0 = _untrained_model("model.target_head=true", "model.target_view=true")
     maker = actor_critic.make if algo == "actor-critic" else cmaes.make
     out = {}
     for w in (0.0, 5.0):

@@ -172,6 +172,13 @@ def turn_sweep(model, mparams, rec: data.Recording, s0, frames, alphas, horizon:
             "pick_bearing_corr": float(corr), "by_distance": by_distance}
 
 
+def _dream_summary(d: R.Dream) -> dict:
+    """A dreamed plan's mean return, goal rate (H fired at some step) and spread per step."""
+    return {"dream_return": float(d.returns.mean()),
+            "dream_goal_rate": float(np.mean((np.asarray(d.goal[:, 1:]) > R.GOAL_THRESHOLD).any(axis=1))),
+            "dream_spread": float(d.spread_per_step)}
+
+
 def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZON,
                alphas=tuple(range(-30, 31, 5))) -> dict:
     """Can the dream tell the right behaviour from the wrong one? From every start frame
@@ -204,10 +211,7 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
     for name, plans in (("constant", constant), ("oracle", oracle_actions(rec, frames, horizon))):
         d = R.rollout(model, mparams, None, None, make_key(0), s0, actions=jnp.asarray(plans))
         success = plan_success(rec, frames, plans, np.asarray(d.mask))
-        out[name] = {"dream_return": float(d.returns.mean()),
-                     "dream_goal_rate": float(np.mean((np.asarray(d.goal[:, 1:]) > R.GOAL_THRESHOLD).any(axis=1))),
-                     "dream_spread": float(d.spread_per_step),
-                     "real_success": float(np.mean(success))}
+        out[name] = {**_dream_summary(d), "real_success": float(np.mean(success))}
         if world is not None:
             states = []
             for n, f in enumerate(frames):
@@ -222,10 +226,8 @@ def plan_check(model, mparams, rec: data.Recording, horizon: int = common.HORIZO
                 out[name]["goal_recall"] = goal_recall(model, mparams, states, plans)
     if world is not None:
         world.close()
-    d = R.rollout(model, mparams, None, None, make_key(0), s0, actions=jnp.zeros((len(frames), horizon, 3)))
-    out["still"] = {"dream_return": float(d.returns.mean()),
-                    "dream_goal_rate": float(np.mean((np.asarray(d.goal[:, 1:]) > R.GOAL_THRESHOLD).any(axis=1))),
-                    "dream_spread": float(d.spread_per_step)}
+    out["still"] = _dream_summary(R.rollout(model, mparams, None, None, make_key(0), s0,
+                                            actions=jnp.zeros((len(frames), horizon, 3))))
     out["turn_sweep"] = turn_sweep(model, mparams, rec, s0, frames, alphas, horizon)
     out["oracle_margin"] = out["oracle"]["dream_return"] - out["constant"]["dream_return"]
     return out

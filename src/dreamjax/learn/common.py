@@ -95,12 +95,10 @@ class LearnConfig:
         R.check_task(self.task)
         if self.starts not in R.STARTS:
             raise ValueError(f"starts must be one of {R.STARTS}, got {self.starts!r}")
-        if not self.penalty >= 0.0:
-            raise ValueError(f"penalty must be >= 0, got {self.penalty}")
-        for name, v in (("aim", self.aim), ("reach", self.reach)):
+        for name, v in (("penalty", self.penalty), ("aim", self.aim), ("reach", self.reach)):
             if not v >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {v}")
-            if v and self.task != "approach":
+            if v and name != "penalty" and self.task != "approach":
                 raise ValueError(f"{name}={v} reads where the approach target is; the task is {self.task!r}")
         if not 0.0 <= self.mix <= 1.0:
             raise ValueError(f"mix must be in [0, 1], got {self.mix}")

@@ -31,8 +31,8 @@ position in the robot's frame from the state, trained on encoded and on predicte
 states (``train.target_pos_weight``) so that the encoder and the transition keep
 where a small target lies (an auxiliary task, as UNREAL, Jaderberg et al. 2017).
 ``target_view`` gives P a third output, the logit that the target is in view
-(``train.target_view_weight``). The dream's rewards use P only when a learner asks
-for the aiming cost (``aim``, ``dream.rollout``).
+(``train.target_view_weight``). Dreams use P only when a learner asks for the
+aiming cost or for P's agreement with H's goals (``aim``, ``reach``, ``dream.rollout``).
 
 ``transition_residual`` (beyond the paper) makes f(s, a) = s + F([s, G(a)]): keeping
 the state is then the default, and F learns only what an action changes, as the
