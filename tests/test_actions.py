@@ -17,6 +17,15 @@ def test_unit_scaling_round_trip_and_corners():
     np.testing.assert_allclose(A.from_unit(A.to_unit(a)), a, atol=1e-5)
 
 
+def test_pose_change_by_hand_in_numpy_and_jax():
+    import jax.numpy as jnp
+    a = np.array([[90.0, 10.0, 0.0], [0.0, 20.0, -30.0], [30.0, 0.0, -30.0], [-60.0 / 2, 4.0, 10.0]], np.float32)
+    want = [[0.0, 10.0, 90.0], [20.0, 0.0, -30.0], [0.0, 0.0, 0.0], [4.0 * np.cos(np.pi / 6), -2.0, -20.0]]
+    np.testing.assert_allclose(A.pose_change(a), want, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(A.pose_change(jnp.asarray(a), jnp)), want, atol=1e-5)
+    assert np.abs(A.pose_change(np.stack([A.LOW, A.HIGH])) / A.POSE_SCALE).max() <= 1.0
+
+
 @pytest.mark.parametrize("bad, message", [
     ([np.nan, 10, 0], "non-finite d_alpha_deg"),
     ([0, np.inf, 0], "non-finite d_v_cm"),

@@ -51,6 +51,21 @@ def to_unit(actions: np.ndarray) -> np.ndarray:
     return 2.0 * (actions - LOW) / (HIGH - LOW) - 1.0
 
 
+# Divides pose_change to about [-1, 1]: the longest move, and the largest net turn.
+POSE_SCALE = np.array([HIGH[1], HIGH[1], HIGH[0] + HIGH[2]], dtype=np.float32)
+
+
+def pose_change(actions, xp=np):
+    """The commanded change of pose of actions (..., 3) in the robot's frame before the
+    action: (forward cm, left cm, heading deg) = (d_v cos d_alpha, d_v sin d_alpha,
+    d_alpha + d_omega). ``xp`` is numpy or jax.numpy. Many actions share one pose
+    change (any (x, 0, -x) is no motion), and what the camera sees next depends on
+    the pose change alone."""
+    alpha = xp.deg2rad(actions[..., 0])
+    return xp.stack([actions[..., 1] * xp.cos(alpha), actions[..., 1] * xp.sin(alpha),
+                     actions[..., 0] + actions[..., 2]], axis=-1)
+
+
 def from_unit(u: np.ndarray) -> np.ndarray:
     """Inverse of :func:`to_unit`: [-1, 1] (..., 3) to physical units."""
     return LOW + (u + 1.0) * 0.5 * (HIGH - LOW)

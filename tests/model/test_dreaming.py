@@ -201,3 +201,19 @@ def test_a_residual_transition_adds_F_to_the_state(variant):
     np.testing.assert_allclose(jax.jit(res.step)(p, s, a), s + jax.jit(plain.step)(p, s, a), rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="transition_residual does not apply to e2c"):
         ModelConfig(variant="e2c", transition_residual=True)
+
+
+@pytest.mark.parametrize("variant", ["conv", "e2c"])
+def test_a_pose_input_transition_sees_only_the_pose_change(variant):
+    cfg = ModelConfig(variant=variant, image_size=32, state_channels=8, latent_dim=16, encoder_channels=(4, 8, 8),
+                      decoder_channels=(8, 8, 4, 3), transition_channels=SMALL_F)
+    raw, pose = DreamingModel(cfg), DreamingModel(dataclasses.replace(cfg, action_input="pose"))
+    p = raw.init(make_key(0))
+    assert param_shapes(pose.init(make_key(0))) == param_shapes(p)
+    s = jax.random.normal(make_key(1), (1, *cfg.state_shape())).repeat(3, axis=0)
+    still = jnp.array([[0.0, 0.0, 0.0], [30.0, 0.0, -30.0], [-12.0, 0.0, 12.0]])  # three ways of not moving
+    np.testing.assert_allclose(jax.jit(pose.step)(p, s, still)[1:], jax.jit(pose.step)(p, s, still)[:1].repeat(2, 0),
+                               rtol=1e-5, atol=1e-5)
+    assert not np.allclose(jax.jit(raw.step)(p, s, still)[1], jax.jit(raw.step)(p, s, still)[0], atol=1e-3)
+    with pytest.raises(ValueError, match="model.action_input"):
+        ModelConfig(action_input="velocity")

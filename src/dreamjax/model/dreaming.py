@@ -37,6 +37,13 @@ aiming cost or for P's agreement with H's goals (``aim``, ``reach``, ``dream.rol
 ``transition_residual`` (beyond the paper) makes f(s, a) = s + F([s, G(a)]): keeping
 the state is then the default, and F learns only what an action changes, as the
 dynamics models of Nagabandi et al. (2017), which predict state differences.
+
+``action_input="pose"`` (beyond the paper) feeds G the action's commanded change of
+pose (forward, left, heading; ``actions.pose_change``) instead of the action itself.
+What the camera sees next depends on the pose change alone, and many actions share
+one: (25, 5, -28) barely moves the robot, like (0, 5, 0), but lies in a corner of the
+action box that random actions rarely visit, so a model fed the raw action guesses
+there, and the learners were measured to exploit the guess (README).
 """
 
 from __future__ import annotations
@@ -54,6 +61,7 @@ from dreamjax.model.layers import Conv, ConvTranspose2x, leaky_relu
 
 VARIANTS = ("conv", "linear", "tsd", "standard_reward", "imagenet", "e2c", "occupancy")
 ACTION_REPS = ("conv", "spatial", "linear")
+ACTION_INPUTS = ("action", "pose")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,7 +73,9 @@ class ModelConfig:
     Control, Watter et al. 2015: a vector latent with locally linear dynamics),
     occupancy (a fixed object-occupancy grid from segmentation masks, standing in for
     the paper's SSD detector, Table VIII; see :func:`occupancy_images`). ``grid``: representation size (Table X);
-    ``image_size``: input size (Table IX); ``action_rep``: Table XII;
+    ``image_size``: input size (Table IX); ``action_rep``: Table XII; ``action_input``:
+    what G and E2C's B read, the action scaled to [-1, 1] (the paper's) or its pose
+    change (:func:`action_features`);
     ``transition_channels``: the widths of F's first three layers (Appendix A)."""
 
     variant: str = "conv"
@@ -85,12 +95,15 @@ class ModelConfig:
     target_head: bool = False
     target_view: bool = False
     transition_residual: bool = False
+    action_input: str = "action"
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
             raise ValueError(f"model.variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.action_rep not in ACTION_REPS:
             raise ValueError(f"model.action_rep must be one of {ACTION_REPS}, got {self.action_rep!r}")
+        if self.action_input not in ACTION_INPUTS:
+            raise ValueError(f"model.action_input must be one of {ACTION_INPUTS}, got {self.action_input!r}")
         if self.transition_out not in ("linear", "leaky_relu"):
             raise ValueError(f"model.transition_out must be 'linear' or 'leaky_relu', got {self.transition_out!r}")
         if len(self.transition_channels) != 3 or min(self.transition_channels) < 1:
@@ -203,16 +216,25 @@ class Decoder(nn.Module):
         return x
 
 
+def action_features(cfg: ModelConfig, a):
+    """What the transition reads of physical actions a (B, 3): the action scaled to
+    [-1, 1] (``action_input="action"``, the paper's), or its pose change over
+    ``actions.POSE_SCALE`` (``"pose"``), also within about [-1, 1]."""
+    if cfg.action_input == "pose":
+        return (A.pose_change(a.astype(jnp.float32), jnp) / A.POSE_SCALE).astype(jnp.float32)
+    return A.to_unit(a).astype(jnp.float32)
+
+
 class Transition(nn.Module):
     """f(s, a) = F([s, G(a)]) (Eqs. 2-3), or s + F([s, G(a)]) with
-    ``transition_residual``; ``a`` in physical units, scaled to [-1, 1]."""
+    ``transition_residual``; ``a`` in physical units, read by :func:`action_features`."""
 
     cfg: ModelConfig
 
     @nn.compact
     def __call__(self, s, a):
         cfg = self.cfg
-        u = A.to_unit(a).astype(jnp.float32)
+        u = action_features(cfg, a)
         g = leaky_relu(nn.Dense(64, name="action_fc_0")(u))
         g = leaky_relu(nn.Dense(128, name="action_fc_1")(g))
         if cfg.vector_state:
@@ -263,7 +285,7 @@ class LocallyLinear(nn.Module):
 
     def __call__(self, z, a, return_parts: bool = False):
         v, r, b, o = self.parts(z)
-        u = A.to_unit(a).astype(jnp.float32)
+        u = action_features(self.cfg, a)
         nxt = z + v * jnp.sum(r * z, axis=-1, keepdims=True) + jnp.einsum("bij,bj->bi", b, u) + o
         return (nxt, (v, r)) if return_parts else nxt
 
