@@ -96,16 +96,15 @@ def cmd_evaluate_model(args):
         plan_rec = train.model_inputs(data.load(args.plans), cfg.model)
         plans = offline.plan_check(model, params, plan_rec)
         m["plans"] = {"data": args.plans, **plans}
+        spread = lambda r: f", spread {r['dream_spread']:.3g}/step" if cfg.model.ensemble > 1 else ""
         for name in ("constant", "oracle"):
             r = plans[name]
             seen = f", H on real views {r['real_view_goal_rate']:.2f}" if "real_view_goal_rate" in r else ""
-            spread = f", spread {r['dream_spread']:.3g}/step" if cfg.model.ensemble > 1 else ""
             print(f"{name + ' plan':>15}: dreamed return {r['dream_return']:7.2f}, dreamed goal rate "
-                  f"{r['dream_goal_rate']:.2f}{seen}{spread}, real success {100 * r['real_success']:.0f}%")
+                  f"{r['dream_goal_rate']:.2f}{seen}{spread(r)}, real success {100 * r['real_success']:.0f}%")
         still = plans["still"]
-        spread = f", spread {still['dream_spread']:.3g}/step" if cfg.model.ensemble > 1 else ""
-        print(f"{'still plan':>15}: dreamed goal rate {still['dream_goal_rate']:.2f}{spread} (standing still never "
-              f"reaches the target: each of these goals is false, and a learner can collect it)")
+        print(f"{'still plan':>15}: dreamed goal rate {still['dream_goal_rate']:.2f}{spread(still)} (standing still "
+              f"never reaches the target: each of these goals is false, and a learner can collect it)")
         if "goal_recall" in plans["oracle"]:
             pct = lambda r: "n/a" if r["recall"] is None else f"{100 * r['recall']:.0f}% of {r['plans']}"
             lead = ", ".join(f"{k} steps ahead {pct(r)}" for k, r in plans["oracle"]["goal_recall"].items())

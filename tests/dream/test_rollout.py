@@ -61,11 +61,8 @@ class AimingModel(CountingModel):
     def step(self, params, s, a):
         return s + jnp.array([1.0, 0.0, 0.0, 0.0, 0.0])
 
-    def target_position(self, params, s):
-        return s[:, 2:4]
-
-    def target_view_logit(self, params, s):
-        return s[:, 4]
+    def target_read(self, params, s):
+        return s[:, 2:4], s[:, 4]
 
 
 def test_aim_charges_each_taken_step_the_dreamed_bearing_of_the_target():

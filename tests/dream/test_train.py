@@ -331,6 +331,13 @@ def test_target_labels_are_the_targets_offset_in_the_robots_frame(tiny_recording
     np.testing.assert_array_equal(labels[:, 2], [0.0, 1.0])
 
 
+def _train_and_load(run, cfg):
+    """Train ``cfg`` into ``run``; (model, params, saved config, the per-epoch metrics)."""
+    train.train(run, cfg, progress=False)
+    model, params, saved = train.load_run(run)
+    return model, params, saved, json.load(open(os.path.join(run, "metrics.json")))["epochs"]
+
+
 def _head_window(recording, model, params, saved):
     """Four 3-step windows of ``recording`` with P's labels (some frames marked in view,
     some not), the joint loss's named terms on them (key 1), and the states P is read
@@ -353,11 +360,8 @@ def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, tm
     each open-loop prediction; its loss is their sum (the rollout's as a mean) and its
     gradient reaches the encoder and the transition."""
     cfg = tiny_cfg(tiny_recording, "train.epochs=2", "train.rollout_steps=3", "train.target_pos_weight=10")
-    run = str(tmp_path / "tp")
-    train.train(run, cfg, progress=False)
-    model, params, saved = train.load_run(run)
+    model, params, saved, epochs = _train_and_load(str(tmp_path / "tp"), cfg)
     assert saved.model.target_head and params["target_head"]["fc"]["kernel"].shape == (8 * 2 * 2, 2)
-    epochs = json.load(open(os.path.join(run, "metrics.json")))["epochs"]
     assert epochs[1]["train"]["target_pos"] < epochs[0]["train"]["target_pos"]
 
     batch, rel, named, (mu, f1, f2, f3) = _head_window(tiny_recording, model, params, saved)
@@ -380,11 +384,8 @@ def test_target_view_head_learns_whether_the_target_is_in_view(tiny_recording, t
     open-loop predictions; the position loss is unchanged."""
     cfg = tiny_cfg(tiny_recording, "train.epochs=2", "train.rollout_steps=3", "train.target_pos_weight=10",
                    "train.target_view_weight=5")
-    run = str(tmp_path / "tv")
-    train.train(run, cfg, progress=False)
-    model, params, saved = train.load_run(run)
+    model, params, saved, epochs = _train_and_load(str(tmp_path / "tv"), cfg)
     assert saved.model.target_view and params["target_head"]["fc"]["kernel"].shape == (8 * 2 * 2, 3)
-    epochs = json.load(open(os.path.join(run, "metrics.json")))["epochs"]
     assert epochs[1]["train"]["target_view"] < epochs[0]["train"]["target_view"]
 
     rec = train.data.load(tiny_recording)

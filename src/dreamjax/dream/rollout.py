@@ -70,16 +70,16 @@ def reward(task: str, hit, action):
 def agreed_goal(model: DreamingModel, params, s, g, reach: float):
     """(B,) H's goal probabilities g where P puts the target in view and within
     ``reach`` metres in s (B, *state), else 0."""
-    p = model.target_position(params, s) * TARGET_SCALE_M
-    near = (jnp.linalg.norm(p, axis=-1) < reach) & (model.target_view_logit(params, s) > 0.0)
+    p, view = model.target_read(params, s)
+    near = (jnp.linalg.norm(p * TARGET_SCALE_M, axis=-1) < reach) & (view > 0.0)
     return jnp.where(near, g, 0.0)
 
 
 def aim_cost(model: DreamingModel, params, s):
     """(B,) v |beta| + (1 - v) pi / 2 for states s (B, *state): P's bearing of the
     target beta (radians) and its in-view probability v."""
-    p = model.target_position(params, s)
-    v = jax.nn.sigmoid(model.target_view_logit(params, s))
+    p, view = model.target_read(params, s)
+    v = jax.nn.sigmoid(view)
     return v * jnp.abs(jnp.arctan2(p[:, 1], p[:, 0])) + (1.0 - v) * (jnp.pi / 2)
 
 

@@ -147,11 +147,12 @@ def member_target_loss(model: DreamingModel, params, f, rel, member_w=None):
     (:func:`target_labels`); the gradient reaches the states, so whatever produced them
     learns to keep the target."""
     w = 1.0 if member_w is None else member_w
-    sse = jax.vmap(lambda x: jnp.sum((model.target_position(params, x) - rel[:, :2]) ** 2, axis=-1))(f)
-    if not model.cfg.target_view:
-        return jnp.mean(w * rel[:, 2] * sse), 0.0
-    logits = jax.vmap(lambda x: model.target_view_logit(params, x))(f)
-    return jnp.mean(w * rel[:, 2] * sse), _weighted_bce(logits, rel[:, 2], 1.0, w)
+    if model.cfg.target_view:
+        pos, logits = jax.vmap(lambda x: model.target_read(params, x))(f)
+        view = _weighted_bce(logits, rel[:, 2], 1.0, w)
+    else:
+        pos, view = jax.vmap(lambda x: model.target_position(params, x))(f), 0.0
+    return jnp.mean(w * rel[:, 2] * jnp.sum((pos - rel[:, :2]) ** 2, axis=-1)), view
 
 
 def member_state_loss(f, target, member_w=None):

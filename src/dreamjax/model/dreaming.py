@@ -221,7 +221,7 @@ def action_features(cfg: ModelConfig, a):
     [-1, 1] (``action_input="action"``, the paper's), or its pose change over
     ``actions.POSE_SCALE`` (``"pose"``), also within about [-1, 1]."""
     if cfg.action_input == "pose":
-        return (A.pose_change(a.astype(jnp.float32), jnp) / A.POSE_SCALE).astype(jnp.float32)
+        return A.pose_change(a.astype(jnp.float32), jnp) / A.POSE_SCALE
     return A.to_unit(a).astype(jnp.float32)
 
 
@@ -445,13 +445,19 @@ class DreamingModel:
     def goal_logit(self, params, s):
         return self.reward.apply({"params": params["reward"]}, s)
 
+    def target_read(self, params, s):
+        """P(s) with the in-view output (``model.target_view``): ((B, 2) the target's
+        (forward, left) offset / TARGET_SCALE_M, (B,) the logit that it is in view)."""
+        out = self.target_head.apply({"params": params["target_head"]}, s)
+        return out[:, :2], out[:, 2]
+
     def target_position(self, params, s):
         """P(s): (B, *state) -> (B, 2), the target's (forward, left) offset / TARGET_SCALE_M."""
         return self.target_head.apply({"params": params["target_head"]}, s)[:, :2]
 
     def target_view_logit(self, params, s):
         """(B,) the logit that the target is in view in s (``model.target_view``)."""
-        return self.target_head.apply({"params": params["target_head"]}, s)[:, 2]
+        return self.target_read(params, s)[1]
 
     def goal_prob(self, params, s):
         """H(s): the goal probability (B,)."""
