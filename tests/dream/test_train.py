@@ -10,7 +10,7 @@ import pytest
 
 from dreamjax import config as C
 from dreamjax.dream import train
-from dreamjax.model.dreaming import param_shapes
+from dreamjax.model.dreaming import DreamingModel, param_shapes
 from dreamjax.rng import make_key
 
 from tests.conftest import tiny_train_cfg as tiny_cfg
@@ -245,7 +245,7 @@ def test_goal_loss_shapes_the_dream_only_when_asked(trained, tiny_recording):
         return train.member_goal_loss(model, p, f, g_t1, 2.0, shape)
 
     for shape in (False, True):
-        grads = jax.grad(loss)(params, shape)
+        grads = jax.jit(jax.grad(loss), static_argnums=1)(params, shape)
         norm = lambda tree: float(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(tree)))
         assert norm(grads["reward"]) > 0
         assert (norm(grads["transition"]) > 0) == shape and (norm(grads["encoder"]) > 0) == shape
@@ -355,13 +355,23 @@ def _head_window(recording, model, params, saved):
     return batch, rel, named, (mu, f1, f2, model.step(params, f2, a_more[:, 1]))
 
 
-def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, tmp_path):
+@pytest.fixture(scope="module")
+def head_run(tiny_recording, tmp_path_factory):
+    """Two epochs with P's position and in-view terms: (model, params, saved config, per-epoch metrics)."""
+    cfg = tiny_cfg(tiny_recording, "train.epochs=2", "train.rollout_steps=3", "train.target_pos_weight=10",
+                   "train.target_view_weight=5")
+    return _train_and_load(str(tmp_path_factory.mktemp("runs") / "tv"), cfg)
+
+
+def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, head_run):
     """train.target_pos_weight: P reads the target's offset from Enc(I_t), from f and from
     each open-loop prediction; its loss is their sum (the rollout's as a mean) and its
-    gradient reaches the encoder and the transition."""
-    cfg = tiny_cfg(tiny_recording, "train.epochs=2", "train.rollout_steps=3", "train.target_pos_weight=10")
-    model, params, saved, epochs = _train_and_load(str(tmp_path / "tp"), cfg)
-    assert saved.model.target_head and params["target_head"]["fc"]["kernel"].shape == (8 * 2 * 2, 2)
+    gradient reaches the encoder and the transition. Without the in-view term P has
+    two outputs, with it three."""
+    model, params, saved, epochs = head_run
+    assert params["target_head"]["fc"]["kernel"].shape == (8 * 2 * 2, 3)
+    no_view = DreamingModel(dataclasses.replace(saved.model, target_view=False))
+    assert param_shapes(jax.eval_shape(no_view.init, make_key(0)))["target_head/fc/kernel"] == (8 * 2 * 2, 2)
     assert epochs[1]["train"]["target_pos"] < epochs[0]["train"]["target_pos"]
 
     batch, rel, named, (mu, f1, f2, f3) = _head_window(tiny_recording, model, params, saved)
@@ -371,20 +381,19 @@ def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, tm
                                rtol=1e-4)
     plain = train.joint_loss(model, saved.train, params, make_key(1), batch, 1.0)[1]
     assert "target_pos" not in plain
-    np.testing.assert_allclose(named["loss"] - plain["loss"], 10 * named["target_pos"], rtol=1e-4)
-    grads = jax.grad(lambda p: train.joint_loss(model, saved.train, p, make_key(1), batch, 1.0, rel=rel)[1]
-                     ["target_pos"])(params)
+    np.testing.assert_allclose(named["loss"] - plain["loss"], 10 * named["target_pos"] + 5 * named["target_view"],
+                               rtol=1e-4)
+    grads = jax.jit(jax.grad(lambda p: train.joint_loss(model, saved.train, p, make_key(1), batch, 1.0, rel=rel)[1]
+                             ["target_pos"]))(params)
     for part in ("encoder", "transition", "target_head"):
         assert float(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(grads[part]))) > 0, part
 
 
-def test_target_view_head_learns_whether_the_target_is_in_view(tiny_recording, tmp_path):
+def test_target_view_head_learns_whether_the_target_is_in_view(tiny_recording, head_run):
     """train.target_view_weight: P's third column is a logit of the in-view label,
     trained with a logistic loss on every frame (in view or not) of Enc(I_t), f and the
     open-loop predictions; the position loss is unchanged."""
-    cfg = tiny_cfg(tiny_recording, "train.epochs=2", "train.rollout_steps=3", "train.target_pos_weight=10",
-                   "train.target_view_weight=5")
-    model, params, saved, epochs = _train_and_load(str(tmp_path / "tv"), cfg)
+    model, params, saved, epochs = head_run
     assert saved.model.target_view and params["target_head"]["fc"]["kernel"].shape == (8 * 2 * 2, 3)
     assert epochs[1]["train"]["target_view"] < epochs[0]["train"]["target_view"]
 
@@ -476,3 +485,4 @@ def test_mirror_trains_on_reflected_windows_only_when_asked(tiny_recording, tmp_
         train.train(run, tiny_cfg(tiny_recording, "train.epochs=1", f"train.mirror={flag}"), progress=False)
         runs[flag] = json.load(open(os.path.join(run, "metrics.json")))["epochs"][0]["train"]
     assert np.isfinite(runs["true"]["loss"]) and runs["true"]["loss"] != runs["false"]["loss"]
+

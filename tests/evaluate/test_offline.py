@@ -91,6 +91,9 @@ def test_oracle_plan_turns_to_the_target_then_drives():
     np.testing.assert_allclose(plans[1, 0], [30.0, 0.0, 30.0])  # beyond 60 degrees: both turns at their limit
 
 
+SHORT = {"horizon": 12, "alphas": (-30, 0, 30)}  # plan_check in a few seconds; the CLI test runs the defaults
+
+
 def test_plan_check_compares_the_dreamed_plans(constant, eval_recording):
     _, model, mparams, _, _ = constant
     rec = data.load(eval_recording)
@@ -100,22 +103,22 @@ def test_plan_check_compares_the_dreamed_plans(constant, eval_recording):
     unstopped = [offline.dead_reckon("approach", rec.poses[f], plans[n], np.ones(len(plans[n])), rec.target_xy[f],
                                      radii[rec.target_id[f]])["success"] for n, f in enumerate(frames)]
     assert all(unstopped)  # on the known geometry the oracle always reaches the target
-    out = offline.plan_check(model, mparams, rec)
+    out = offline.plan_check(model, mparams, rec, **SHORT)
     assert out["starts"] == len(frames)
     assert out["oracle_margin"] == pytest.approx(out["oracle"]["dream_return"] - out["constant"]["dream_return"])
     for name in ("constant", "oracle"):
         assert 0.0 <= out[name]["real_success"] <= 1.0 and 0.0 <= out[name]["dream_goal_rate"] <= 1.0
-        assert -30.0 <= out[name]["dream_return"] <= 100.0
+        assert -12.0 <= out[name]["dream_return"] <= 100.0
         assert 0.0 <= out[name]["real_view_goal_rate"] <= 1.0
         assert out[name]["dream_spread"] == 0.0  # a single model's members cannot disagree
     assert 0.0 <= out["still"]["dream_goal_rate"] <= 1.0 and out["still"]["dream_spread"] == 0.0
-    assert -30.0 <= out["still"]["dream_return"] <= 100.0
+    assert -12.0 <= out["still"]["dream_return"] <= 100.0
     assert set(out["oracle"]["goal_recall"]) == {str(k) for k in offline.GOAL_LEADS}
     assert "goal_recall" not in out["constant"]
     sweep = out["turn_sweep"]
     assert 0.0 <= sweep["straight_real_success"] <= sweep["best_real_success"] <= 1.0
     assert 0.0 <= sweep["pick_real_success"] <= sweep["best_real_success"]
-    assert out == offline.plan_check(model, mparams, rec)
+    assert out == offline.plan_check(model, mparams, rec, **SHORT)
 
 
 def _fake_dream(score):
@@ -169,11 +172,11 @@ def test_plan_check_applies_h_to_the_real_views(constant, eval_recording):
     for bias, rate in ((1e4, 1.0), (-1e4, 0.0)):
         forced = {**mparams, "reward": {**mparams["reward"], last: {
             **mparams["reward"][last], "bias": mparams["reward"][last]["bias"] + bias}}}
-        out = offline.plan_check(model, forced, rec)
+        out = offline.plan_check(model, forced, rec, **SHORT)
         assert out["constant"]["real_view_goal_rate"] == rate and out["oracle"]["real_view_goal_rate"] == rate
         assert out["still"]["dream_goal_rate"] == rate
     elsewhere = dataclasses.replace(rec, manifest={**rec.manifest, "source": "import"})
-    assert "real_view_goal_rate" not in offline.plan_check(model, mparams, elsewhere)["oracle"]
+    assert "real_view_goal_rate" not in offline.plan_check(model, mparams, elsewhere, **SHORT)["oracle"]
 
 
 def test_ridge_probe_scores_linear_features_high_and_noise_low():
