@@ -486,3 +486,24 @@ def test_mirror_trains_on_reflected_windows_only_when_asked(tiny_recording, tmp_
         runs[flag] = json.load(open(os.path.join(run, "metrics.json")))["epochs"][0]["train"]
     assert np.isfinite(runs["true"]["loss"]) and runs["true"]["loss"] != runs["false"]["loss"]
 
+
+def test_still_weight_trains_the_transition_to_hold_the_state_under_no_motion(trained, tiny_recording):
+    """train.still_weight w adds w ||f(s, 0) - s||^2 on encoded states, which trains f alone."""
+    model, params, saved = train.load_run(trained)
+    rec = train.data.load(tiny_recording)
+    batch = rec.pairs(np.arange(6))
+    named = {w: train.joint_loss(model, dataclasses.replace(saved.train, still_weight=w), params, make_key(1),
+                                 batch, 2.0)[1] for w in (0.0, 3.0)}
+    assert "still" not in named[0.0] and float(named[3.0]["still"]) > 0
+    np.testing.assert_allclose(named[3.0]["loss"] - named[0.0]["loss"], 3.0 * named[3.0]["still"], rtol=1e-4)
+
+    s = model.state(params, batch[0])
+    by_hand = np.mean(np.sum((np.asarray(model.step(params, s, jnp.zeros((6, 3)))) - np.asarray(s)) ** 2,
+                             axis=(1, 2, 3)))
+    np.testing.assert_allclose(train.still_loss(model, params, s), by_hand, rtol=1e-5)
+    grads = jax.jit(jax.grad(lambda p: train.still_loss(model, p, model.state(p, batch[0]))))(params)
+    norm = lambda tree: float(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(tree)))
+    assert norm(grads["transition"]) > 0 and norm(grads["encoder"]) == 0
+
+    with pytest.raises(train.TrainingError, match="still_weight"):
+        train.prepare(tiny_cfg(tiny_recording, "train.still_weight=-1"), rec)

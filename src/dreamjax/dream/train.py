@@ -72,6 +72,7 @@ class TrainConfig:
     target_pos_weight: float = 0.0  # w > 0: train P, the target's position from encoded and dreamed states (beyond)
     target_view_weight: float = 0.0  # w > 0: P also tells whether the target is in view, on every frame (beyond)
     mirror: bool = False  # True: reflect a random half of each training batch left-right (beyond the paper)
+    still_weight: float = 0.0  # w > 0: f(s, no motion) = s, w ||f(s, 0) - s||^2 on encoded states (beyond the paper)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,6 +163,16 @@ def member_state_loss(f, target, member_w=None):
     return jnp.mean((1.0 if member_w is None else member_w) * sse)
 
 
+def still_loss(model: DreamingModel, params, s, member_w=None):
+    """``train.still_weight``: mean over members and batch of ||f_k(s, 0) - s||^2 for
+    states s (B, *state), held fixed. The office is static, so the action (0, 0, 0),
+    which does not move the robot, leaves the next view as it is; random actions seldom
+    come near it, and an unconstrained f moves the state as far under it as under full
+    speed ahead (measured in the README)."""
+    s = jax.lax.stop_gradient(s)
+    return member_state_loss(model.step_members(params, model.tile(s), jnp.zeros((s.shape[0], 3))), s, member_w)
+
+
 def member_goal_loss(model: DreamingModel, params, f, label, pos_weight, shape: bool = False, member_w=None):
     """R's loss on every member's prediction f (K, B, *state), averaged (member k's
     examples weighed by ``member_w`` (K, B) when given, :func:`bootstrap_counts`). The
@@ -197,6 +208,7 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
             member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
         loss = tc.goal_weight * goal + tc.future_weight * state
         named = {"state": state, "goal": goal}
+        s = mu
     else:
         s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
         fk = model.step_members(params, model.tile(s), a_t)
@@ -217,6 +229,9 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
             member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
         loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + tc.goal_weight * goal
         named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
+    if tc.still_weight:
+        named["still"] = still_loss(model, params, s, member_w)
+        loss = loss + tc.still_weight * named["still"]
     rollout_pos = (0.0, 0.0)
     if len(batch) > 4:
         named["rollout_state"], named["rollout_goal"], rollout_pos = rollout_terms(
@@ -479,6 +494,10 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     if cfg.train.target_weight and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
         raise TrainingError(f"train.target_weight weighs reconstructions; model.variant={cfg.model.variant} "
                             f"has none it applies to")
+    if cfg.train.still_weight < 0:
+        raise TrainingError(f"train.still_weight must be >= 0, got {cfg.train.still_weight}")
+    if cfg.train.still_weight and cfg.model.variant == "e2c":
+        raise TrainingError("train.still_weight is not implemented for the e2c variant (its loss is E2C's bound)")
     if cfg.train.target_pos_weight < 0:
         raise TrainingError(f"train.target_pos_weight must be >= 0, got {cfg.train.target_pos_weight}")
     if cfg.train.target_view_weight < 0 or (cfg.train.target_view_weight and not cfg.train.target_pos_weight):
