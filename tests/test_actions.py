@@ -26,6 +26,26 @@ def test_pose_change_by_hand_in_numpy_and_jax():
     assert np.abs(A.pose_change(np.stack([A.LOW, A.HIGH])) / A.POSE_SCALE).max() <= 1.0
 
 
+def test_compose_moves_as_the_two_actions_do_one_after_the_other():
+    """The composed action's pose change is where office.apply_action takes the robot
+    with a1 then a2, in the frame of its starting pose (numpy and jax alike)."""
+    import jax.numpy as jnp
+    from dreamjax.world import office
+    rng = np.random.default_rng(0)
+    a1, a2 = (rng.uniform(A.LOW, A.HIGH, (20, 3)) for _ in range(2))
+    a1[0], a2[0] = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)  # no motion at all composes to no motion
+    start = np.array([1.0, 2.0, 0.7])
+    for i in range(20):
+        end = office.apply_action(office.apply_action(start, a1[i])[0], a2[i])[0]
+        d, c, s = 100 * (end[:2] - start[:2]), np.cos(start[2]), np.sin(start[2])
+        turn = np.degrees(end[2] - start[2])
+        for got in (A.pose_change(A.compose(a1[i], a2[i])), np.asarray(A.pose_change(A.compose(
+                jnp.asarray(a1[i]), jnp.asarray(a2[i]), jnp), jnp))):
+            np.testing.assert_allclose(got[:2], [c * d[0] + s * d[1], -s * d[0] + c * d[1]], atol=1e-3)
+            assert abs((got[2] - turn + 180) % 360 - 180) < 1e-3
+    assert abs(A.compose(A.HIGH, A.HIGH)[2] + A.compose(A.HIGH, A.HIGH)[0]) == pytest.approx(120.0)
+
+
 @pytest.mark.parametrize("bad, message", [
     ([np.nan, 10, 0], "non-finite d_alpha_deg"),
     ([0, np.inf, 0], "non-finite d_v_cm"),

@@ -66,6 +66,19 @@ def pose_change(actions, xp=np):
                      actions[..., 0] + actions[..., 2]], axis=-1)
 
 
+def compose(a1, a2, xp=np):
+    """An action (..., 3) whose :func:`pose_change` is that of a1 then a2 (..., 3): turn
+    toward the net displacement, drive its length, turn to the net heading. Its d_v
+    reaches 40 cm and its net turn 120 degrees, beyond one action's bounds; only
+    ``pose_change`` is meant to read it (``train.compose_weight``). ``xp`` as there."""
+    p1, p2 = pose_change(a1, xp), pose_change(a2, xp)
+    h = xp.deg2rad(p1[..., 2])
+    dx = p1[..., 0] + p2[..., 0] * xp.cos(h) - p2[..., 1] * xp.sin(h)
+    dy = p1[..., 1] + p2[..., 0] * xp.sin(h) + p2[..., 1] * xp.cos(h)
+    alpha = xp.rad2deg(xp.arctan2(dy, dx))
+    return xp.stack([alpha, xp.sqrt(dx**2 + dy**2), p1[..., 2] + p2[..., 2] - alpha], axis=-1)
+
+
 def from_unit(u: np.ndarray) -> np.ndarray:
     """Inverse of :func:`to_unit`: [-1, 1] (..., 3) to physical units."""
     return LOW + (u + 1.0) * 0.5 * (HIGH - LOW)

@@ -507,3 +507,30 @@ def test_still_weight_trains_the_transition_to_hold_the_state_under_no_motion(tr
 
     with pytest.raises(train.TrainingError, match="still_weight"):
         train.prepare(tiny_cfg(tiny_recording, "train.still_weight=-1"), rec)
+
+
+def test_compose_weight_trains_two_recorded_steps_taken_as_one(trained, tiny_recording):
+    """train.compose_weight w adds w ||f(s_t, a_t o a_t+1) - Enc(I_t+2)||^2 for a model
+    that reads the pose change; it needs such a model and the multi-step windows."""
+    model, params, saved = train.load_run(trained)
+    model = DreamingModel(dataclasses.replace(saved.model, action_input="pose"))  # the same parameter shapes
+    rec = train.data.load(tiny_recording)
+    batch = rec.pairs(rec.window_pairs(3)[:4], k=3)
+    tc = dataclasses.replace(saved.train, rollout_steps=3)
+    named = {w: train.joint_loss(model, dataclasses.replace(tc, compose_weight=w), params, make_key(1), batch,
+                                 2.0)[1] for w in (0.0, 4.0)}
+    assert "compose" not in named[0.0]
+    np.testing.assert_allclose(named[4.0]["loss"] - named[0.0]["loss"], 4.0 * named[4.0]["compose"], rtol=1e-4)
+
+    i_t, a_t, _, _, a_more, i_more, _ = batch
+    mu, log_var = model.encode(params, i_t)
+    s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(make_key(1), mu.shape)
+    two = model.step(params, s, train.A.compose(a_t, a_more[:, 0]))
+    by_hand = np.mean(np.sum((np.asarray(two) - np.asarray(model.state(params, i_more[:, 0]))) ** 2, axis=(1, 2, 3)))
+    np.testing.assert_allclose(named[4.0]["compose"], by_hand, rtol=1e-4)
+    assert not np.allclose(two, model.step(params, model.step(params, s, a_t), a_more[:, 0]))  # a term to learn
+
+    for bad in ("train.compose_weight=-1", "train.rollout_steps=1", "model.action_input=action"):
+        with pytest.raises(train.TrainingError, match="compose_weight must be >= 0 and needs"):
+            train.prepare(tiny_cfg(tiny_recording, "train.compose_weight=1", "train.rollout_steps=2",
+                                   "model.action_input=pose", bad), rec)

@@ -43,6 +43,7 @@ import optax
 from tqdm import tqdm
 
 from dreamjax.rng import make_key
+from dreamjax import actions as A
 from dreamjax import config as C
 from dreamjax import data
 from dreamjax.errors import StageError
@@ -73,6 +74,7 @@ class TrainConfig:
     target_view_weight: float = 0.0  # w > 0: P also tells whether the target is in view, on every frame (beyond)
     mirror: bool = False  # True: reflect a random half of each training batch left-right (beyond the paper)
     still_weight: float = 0.0  # w > 0: f(s, no motion) = s, w ||f(s, 0) - s||^2 on encoded states (beyond the paper)
+    compose_weight: float = 0.0  # w > 0: f(s_t, a_t then a_t+1) = Enc(I_t+2), pose input (beyond the paper)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,6 +175,19 @@ def still_loss(model: DreamingModel, params, s, member_w=None):
     return member_state_loss(model.step_members(params, model.tile(s), jnp.zeros((s.shape[0], 3))), s, member_w)
 
 
+def compose_loss(model: DreamingModel, params, s, a_t, a_next, image_t2, member_w=None):
+    """``train.compose_weight``: mean over members and batch of ||f_k(s_t, a_t o a_t+1)
+    - Enc(I_t+2)||^2, the two recorded steps taken as one (``actions.compose``), with
+    s_t (B, *state), actions (B, 3) and I_t+2 (B, S, S, 3) uint8, the encoding held
+    fixed. For a model that reads the pose change (``model.action_input=pose``) this
+    covers turns and moves up to twice one action's, where single random steps are
+    rare: learners otherwise find, e.g., turning near 60 degrees every step, under
+    which the dream hallucinates goals (measured in the README)."""
+    target = jax.lax.stop_gradient(model.state(params, split_mask(image_t2, 0.0)[0]))
+    f = model.step_members(params, model.tile(s), A.compose(a_t, a_next, jnp))
+    return member_state_loss(f, target, member_w)
+
+
 def member_goal_loss(model: DreamingModel, params, f, label, pos_weight, shape: bool = False, member_w=None):
     """R's loss on every member's prediction f (K, B, *state), averaged (member k's
     examples weighed by ``member_w`` (K, B) when given, :func:`bootstrap_counts`). The
@@ -232,6 +247,9 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     if tc.still_weight:
         named["still"] = still_loss(model, params, s, member_w)
         loss = loss + tc.still_weight * named["still"]
+    if tc.compose_weight:
+        named["compose"] = compose_loss(model, params, s, a_t, batch[4][:, 0], batch[5][:, 0], member_w)
+        loss = loss + tc.compose_weight * named["compose"]
     rollout_pos = (0.0, 0.0)
     if len(batch) > 4:
         named["rollout_state"], named["rollout_goal"], rollout_pos = rollout_terms(
@@ -498,6 +516,11 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
         raise TrainingError(f"train.still_weight must be >= 0, got {cfg.train.still_weight}")
     if cfg.train.still_weight and cfg.model.variant == "e2c":
         raise TrainingError("train.still_weight is not implemented for the e2c variant (its loss is E2C's bound)")
+    if cfg.train.compose_weight < 0 or (cfg.train.compose_weight and (
+            cfg.train.rollout_steps < 2 or cfg.model.action_input != "pose" or cfg.model.variant == "e2c")):
+        raise TrainingError(f"train.compose_weight must be >= 0 and needs train.rollout_steps >= 2, "
+                            f"model.action_input=pose and a variant other than e2c; got {cfg.train.compose_weight} "
+                            f"with {cfg.train.rollout_steps}, {cfg.model.action_input!r}, {cfg.model.variant!r}")
     if cfg.train.target_pos_weight < 0:
         raise TrainingError(f"train.target_pos_weight must be >= 0, got {cfg.train.target_pos_weight}")
     if cfg.train.target_view_weight < 0 or (cfg.train.target_view_weight and not cfg.train.target_pos_weight):
