@@ -116,8 +116,17 @@ def _weighted_bce(logit, label, pos_weight, w=1.0):
     return jnp.mean(w * (pos_weight * label * jax.nn.softplus(-logit) + (1 - label) * jax.nn.softplus(logit)))
 
 
+def open_loop_targets(model: DreamingModel, params, batch):
+    """Enc(I_t+2..t+k) of a k-step window ``batch``, held fixed: (B, k-1, *state)."""
+    i_more = batch[5]
+    b, k1 = i_more.shape[:2]
+    x, _ = split_mask(i_more.reshape(b * k1, *i_more.shape[2:]), 0.0)
+    s = jax.lax.stop_gradient(model.state(params, x))
+    return s.reshape(b, k1, *s.shape[1:])
+
+
 def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: bool = False, member_w=None,
-                  rel_more=None):
+                  rel_more=None, targets=None):
     """Multi-step terms (``train.rollout_steps`` k > 1, beyond the paper's one-step
     Eq. 3): from the first predictions f (K, B, *state) (one per ensemble member),
     keep stepping open loop with a_t+1..t+k-1 and add, for each predicted state, its
@@ -125,11 +134,11 @@ def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: boo
     goal_t+j), so that dreams stay on the encoder's states and R recognises goals in
     dreamed states. Means over the k-1 steps and the members. ``shape`` and
     ``member_w``: see :func:`member_goal_loss`. With ``rel_more`` (B, k-1, 3), P's
-    labels at t+2..t+k, also the means of :func:`member_target_loss` (else 0, 0)."""
-    a_more, i_more, g_more = batch[4:]
+    labels at t+2..t+k, also the means of :func:`member_target_loss` (else 0, 0).
+    ``targets``: :func:`open_loop_targets`, computed here when not given."""
+    a_more, _, g_more = batch[4:]
     b, k1 = a_more.shape[:2]
-    x, _ = split_mask(i_more.reshape(b * k1, *i_more.shape[2:]), 0.0)
-    targets = jax.lax.stop_gradient(model.state(params, x)).reshape(b, k1, *f.shape[2:])
+    targets = open_loop_targets(model, params, batch) if targets is None else targets
     rel = jnp.zeros((b, k1, 3)) if rel_more is None else rel_more
 
     def step(f, inp):
@@ -175,15 +184,14 @@ def still_loss(model: DreamingModel, params, s, member_w=None):
     return member_state_loss(model.step_members(params, model.tile(s), jnp.zeros((s.shape[0], 3))), s, member_w)
 
 
-def compose_loss(model: DreamingModel, params, s, a_t, a_next, image_t2, member_w=None):
+def compose_loss(model: DreamingModel, params, s, a_t, a_next, target, member_w=None):
     """``train.compose_weight``: mean over members and batch of ||f_k(s_t, a_t o a_t+1)
     - Enc(I_t+2)||^2, the two recorded steps taken as one (``actions.compose``), with
-    s_t (B, *state), actions (B, 3) and I_t+2 (B, S, S, 3) uint8, the encoding held
-    fixed. For a model that reads the pose change (``model.action_input=pose``) this
+    s_t (B, *state), actions (B, 3) and the target Enc(I_t+2) (B, *state), held
+    fixed (:func:`open_loop_targets`). For a model that reads the pose change (``model.action_input=pose``) this
     covers turns and moves up to twice one action's, where single random steps are
     rare: learners otherwise find, e.g., turning near 60 degrees every step, under
     which the dream hallucinates goals (measured in the README)."""
-    target = jax.lax.stop_gradient(model.state(params, split_mask(image_t2, 0.0)[0]))
     f = model.step_members(params, model.tile(s), A.compose(a_t, a_next, jnp))
     return member_state_loss(f, target, member_w)
 
@@ -247,14 +255,15 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     if tc.still_weight:
         named["still"] = still_loss(model, params, s, member_w)
         loss = loss + tc.still_weight * named["still"]
-    if tc.compose_weight:
-        named["compose"] = compose_loss(model, params, s, a_t, batch[4][:, 0], batch[5][:, 0], member_w)
+    targets = open_loop_targets(model, params, batch) if len(batch) > 4 else None
+    if tc.compose_weight:  # prepare() ensures the multi-step windows
+        named["compose"] = compose_loss(model, params, s, a_t, batch[4][:, 0], targets[:, 0], member_w)
         loss = loss + tc.compose_weight * named["compose"]
     rollout_pos = (0.0, 0.0)
-    if len(batch) > 4:
+    if targets is not None:
         named["rollout_state"], named["rollout_goal"], rollout_pos = rollout_terms(
             model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w,
-            None if rel is None else rel[:, 2:])
+            None if rel is None else rel[:, 2:], targets)
         loss = loss + tc.future_weight * named["rollout_state"] + tc.goal_weight * named["rollout_goal"]
     if rel is not None:
         parts = (member_target_loss(model, params, mu[None], rel[:, 0]),
@@ -512,10 +521,9 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     if cfg.train.target_weight and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
         raise TrainingError(f"train.target_weight weighs reconstructions; model.variant={cfg.model.variant} "
                             f"has none it applies to")
-    if cfg.train.still_weight < 0:
-        raise TrainingError(f"train.still_weight must be >= 0, got {cfg.train.still_weight}")
-    if cfg.train.still_weight and cfg.model.variant == "e2c":
-        raise TrainingError("train.still_weight is not implemented for the e2c variant (its loss is E2C's bound)")
+    if cfg.train.still_weight < 0 or (cfg.train.still_weight and cfg.model.variant == "e2c"):
+        raise TrainingError(f"train.still_weight must be >= 0 and is not implemented for the e2c variant (its "
+                            f"loss is E2C's bound); got {cfg.train.still_weight} with {cfg.model.variant!r}")
     if cfg.train.compose_weight < 0 or (cfg.train.compose_weight and (
             cfg.train.rollout_steps < 2 or cfg.model.action_input != "pose" or cfg.model.variant == "e2c")):
         raise TrainingError(f"train.compose_weight must be >= 0 and needs train.rollout_steps >= 2, "
