@@ -85,3 +85,16 @@ def tiny_run(tiny_recording, tmp_path_factory):
     run = str(tmp_path_factory.mktemp("runs") / "conv")
     train.train(run, tiny_train_cfg(tiny_recording, "train.epochs=2"), progress=False)
     return run
+
+
+@pytest.fixture(scope="session")
+def tiny_head_run(tiny_recording, tmp_path_factory):
+    """The tiny model with the target head P and its in-view output, two epochs
+    (read-only for tests)."""
+    from dreamjax.dream import train
+
+    run = str(tmp_path_factory.mktemp("runs") / "tv")
+    cfg = tiny_train_cfg(tiny_recording, "train.epochs=2", "train.rollout_steps=3", "train.target_pos_weight=10",
+                         "train.target_view_weight=5")
+    train.train(run, cfg, progress=False)
+    return run

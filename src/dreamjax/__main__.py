@@ -194,7 +194,8 @@ def cmd_evaluate(args):
         root = args.data or model_cfg.data
         rec = train.model_inputs(data.load(root), mcfg)
         rec, which = metrics.held_out(rec, model_cfg, train.read_json(os.path.join(mrun, "config.json")))
-        result, kept = offline.evaluate(model, mparams, policy, pparams, rec, cfg.task, args.trials, args.seed)
+        result, kept = offline.evaluate(model, mparams, policy, pparams, rec, cfg.task, args.trials, args.seed,
+                                         reach=cfg.reach)
         result.update({"data": root, "evaluated_on": which})
         tag, layout = os.path.basename(os.path.normpath(root)), rec.manifest.get("world", {})
     else:
@@ -204,7 +205,7 @@ def cmd_evaluate(args):
         if args.export:
             decide = online.export_decider(args.export, args.precision)
         else:
-            decide = online.jax_decider(model, mparams, policy, pparams, args.seed, args.precision)
+            decide = online.jax_decider(model, mparams, policy, pparams, args.seed, args.precision, cfg.reach)
         result = online.evaluate(decide, cfg.task, args.trials, args.seed, targets, args.obstacle, mcfg.image_size,
                                  occupancy=mcfg.variant == "occupancy", progress=not args.quiet)
         result.update({"targets": list(targets), "obstacle": args.obstacle, "through_export": args.export,

@@ -1,7 +1,8 @@
 """``python -m dreamjax export``: a learned policy as plain numpy weights for the robot.
 
 Writes ``policy.npz`` (float32 arrays under flat names: the encoder's mean path,
-the actor, the goal detector, and ``meta/fingerprint``) and ``policy.json`` (see
+the actor, the goal detector, for a policy learned with ``reach`` the target head P
+that must agree with it, and ``meta/fingerprint``) and ``policy.json`` (see
 ``dreamjax/robot/policy.py`` for the schema). Both writes are atomic; the JSON is
 written last, so a reader never sees a JSON without its weights.
 """
@@ -20,14 +21,15 @@ from dreamjax.dream import rollout as R
 from dreamjax.dream import train
 from dreamjax.errors import StageError
 from dreamjax.learn import run
-from dreamjax.model.dreaming import ModelConfig, encoder_plan
+from dreamjax.model.dreaming import TARGET_SCALE_M, ModelConfig, encoder_plan
 from dreamjax.robot import policy as robot
 
 EXPORTABLE = ("conv", "tsd", "linear", "standard_reward", "e2c")
 
 
-def networks(cfg: ModelConfig) -> dict:
-    """The layer lists the numpy side runs (names match the Flax parameter names)."""
+def networks(cfg: ModelConfig, reach: float = 0.0) -> dict:
+    """The layer lists the numpy side runs (names match the Flax parameter names); the
+    target head's only with ``reach`` > 0."""
     if cfg.variant not in EXPORTABLE:
         raise StageError(f"model variant {cfg.variant!r} cannot be exported (its state needs more than the camera "
                          f"frame); exportable: {EXPORTABLE}")
@@ -39,14 +41,19 @@ def networks(cfg: ModelConfig) -> dict:
     names = ("fc_0", "fc_1") if cfg.vector_state else ("conv_0", "conv_1")
     head = [{"name": names[0], "op": op, "stride": 1, "act": "relu"}, {"name": names[1], "op": op, "stride": 1,
                                                                         "act": None}]
-    return {"encoder": enc, "policy": head, "reward": head}
+    nets = {"encoder": enc, "policy": head, "reward": head}
+    if reach:
+        nets["target"] = [{"name": "fc", "op": "dense", "stride": 1, "act": None}]
+    return nets
 
 
-def flat_arrays(mparams, actor) -> dict:
+def flat_arrays(mparams, actor, reach: float = 0.0) -> dict:
     """``{"encoder/conv_0/kernel": float32 array, ...}`` of what the robot runs."""
     out = {}
     trees = {"encoder": {k: v for k, v in mparams["encoder"].items() if k != "log_var"},
              "policy": actor["net"], "reward": mparams["reward"]}
+    if reach:
+        trees["target"] = mparams["target_head"]
     for prefix, tree in trees.items():
         for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
             out["/".join([prefix] + [str(getattr(k, "key", k)) for k in path])] = np.asarray(leaf, np.float32)
@@ -81,8 +88,8 @@ def export(policy_run: str, out: str, model_run: str | None = None) -> dict:
     if actor is None:
         raise StageError(f"{policy_run}: the {cfg.algo!r} policy has no network to export")
     mcfg = model.cfg
-    nets = networks(mcfg)
-    arrays = flat_arrays(mparams, actor)
+    nets = networks(mcfg, cfg.reach)
+    arrays = flat_arrays(mparams, actor, cfg.reach)
     shapes = {k: list(v.shape) for k, v in sorted(arrays.items())}
     fp = robot.fingerprint(nets, shapes)
     model_state = train.read_json(os.path.join(learned_in, "state.json"))
@@ -96,6 +103,7 @@ def export(policy_run: str, out: str, model_run: str | None = None) -> dict:
         "actions": {**A.bounds(), "units": ["deg", "cm", "deg"],
                     "squash": "low + (tanh(u) + 1) / 2 * (high - low); deterministic u = policy mean"},
         "goal_threshold": R.GOAL_THRESHOLD, "task": cfg.task, "algo": cfg.algo,
+        "reach_m": cfg.reach, "target_scale_m": TARGET_SCALE_M,
         "source": {"model": os.path.abspath(learned_in), "model_checkpoint": model_state.get("checkpoint"),
                    "policy": os.path.abspath(policy_run), "policy_checkpoint": policy_state.get("checkpoint"),
                    "model_config": train.read_json(os.path.join(learned_in, "config.json"))["config"],

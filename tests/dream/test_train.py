@@ -331,13 +331,6 @@ def test_target_labels_are_the_targets_offset_in_the_robots_frame(tiny_recording
     np.testing.assert_array_equal(labels[:, 2], [0.0, 1.0])
 
 
-def _train_and_load(run, cfg):
-    """Train ``cfg`` into ``run``; (model, params, saved config, the per-epoch metrics)."""
-    train.train(run, cfg, progress=False)
-    model, params, saved = train.load_run(run)
-    return model, params, saved, json.load(open(os.path.join(run, "metrics.json")))["epochs"]
-
-
 def _head_window(recording, model, params, saved):
     """Four 3-step windows of ``recording`` with P's labels (some frames marked in view,
     some not), the joint loss's named terms on them (key 1), and the states P is read
@@ -356,11 +349,10 @@ def _head_window(recording, model, params, saved):
 
 
 @pytest.fixture(scope="module")
-def head_run(tiny_recording, tmp_path_factory):
-    """Two epochs with P's position and in-view terms: (model, params, saved config, per-epoch metrics)."""
-    cfg = tiny_cfg(tiny_recording, "train.epochs=2", "train.rollout_steps=3", "train.target_pos_weight=10",
-                   "train.target_view_weight=5")
-    return _train_and_load(str(tmp_path_factory.mktemp("runs") / "tv"), cfg)
+def head_run(tiny_head_run):
+    """The tiny model with P's position and in-view terms: (model, params, saved config, per-epoch metrics)."""
+    model, params, saved = train.load_run(tiny_head_run)
+    return model, params, saved, json.load(open(os.path.join(tiny_head_run, "metrics.json")))["epochs"]
 
 
 def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, head_run):

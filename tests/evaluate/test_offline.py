@@ -72,6 +72,35 @@ def test_offline_evaluation_is_deterministic_and_judged_by_the_rules(constant, e
     assert a["success_rate"] == np.mean([r["success"] for r in a["per_trial"]])
 
 
+def test_a_reach_policy_stops_offline_only_where_the_target_head_agrees(tiny_head_run, eval_recording, tmp_path,
+                                                                        monkeypatch):
+    """With H firing and P saying "in view" on every state, the plain rule stops at
+    once (no step), reach 1e9 too (every P distance is within it), reach 1e-9 never
+    (all 5 steps); ``evaluate`` hands the policy's own reach to the offline trials."""
+    from dreamjax.__main__ import main as dreamjax_main
+
+    out = str(tmp_path / "const")
+    run.learn(out, run.LearnConfig(model=tiny_head_run, algo="constant", reach=0.7), progress=False)
+    _, model, mparams, policy, pparams = run.load_policy(out)
+    last = sorted(mparams["reward"])[-1]
+    head = mparams["target_head"]["fc"]
+    fires = {**mparams, "reward": {**mparams["reward"], last: {
+        **mparams["reward"][last], "bias": mparams["reward"][last]["bias"] + 1e4}},
+        "target_head": {"fc": {**head, "bias": head["bias"].at[2].add(1e4)}}}
+    rec = data.load(eval_recording)
+    steps = {}
+    for reach in (0.0, 1e9, 1e-9):
+        res, _ = offline.evaluate(model, fires, policy, pparams, rec, "approach", trials=4, horizon=5, reach=reach)
+        steps[reach] = [r["steps"] for r in res["per_trial"]]
+    assert steps == {0.0: [0] * 4, 1e9: [0] * 4, 1e-9: [5] * 4}
+    seen = []
+    real = offline.evaluate
+    monkeypatch.setattr(offline, "evaluate", lambda *a, **k: seen.append(k["reach"]) or real(*a, **k))
+    assert dreamjax_main(["evaluate", "--policy", out, "--mode", "offline", "--trials", "2", "--data",
+                          eval_recording]) == 0
+    assert seen == [0.7]
+
+
 def test_offline_needs_poses(constant, eval_recording):
     _, model, mparams, policy, pparams = constant
     rec = data.load(eval_recording)

@@ -10,6 +10,7 @@ import pytest
 
 from dreamjax import data
 from dreamjax.__main__ import main as dreamjax_main
+from dreamjax.dream import rollout as R
 from dreamjax.errors import StageError
 from dreamjax.evaluate import online
 from dreamjax.learn import policy as P
@@ -48,7 +49,8 @@ def copy_export(npz, folder):
 def test_json_describes_the_export(exported):
     _, npz = exported
     meta = json.load(open(npz[:-4] + ".json"))
-    assert meta["schema_version"] == 1 and meta["input"]["size"] == 32
+    assert meta["schema_version"] == 2 and meta["input"]["size"] == 32
+    assert meta["reach_m"] == 0.0 and "target" not in meta["networks"]
     assert meta["actions"]["names"] == ["d_alpha_deg", "d_v_cm", "d_omega_deg"]
     assert meta["arrays"]["policy/conv_0/kernel"] == [2, 2, 8, 8]
     assert "encoder/log_var/kernel" not in meta["arrays"] and meta["goal_threshold"] == 0.5
@@ -144,6 +146,61 @@ def test_bad_weights_files_are_clear_errors(exported, tiny_run, tmp_path):
     json.dump(meta, open(p[:-4] + ".json", "w"))
     with pytest.raises(PolicyFileError, match="fingerprint does not match"):
         Policy.load(p)
+
+
+@pytest.fixture(scope="module")
+def reach_export(tiny_head_run, tiny_recording, tmp_path_factory):
+    """A policy learned with ``reach`` d on the tiny model with the target head, d the
+    mean distance at which P puts the target on the recorded frames (means, not
+    medians, so that no frame sits on a threshold); exported.
+    (policy run, npz, d, frames, the shift of P's in-view bias that puts some of the
+    frames in view: the tiny model's logits are all negative)."""
+    from dreamjax.dream import train
+
+    model, mparams, _ = train.load_run(tiny_head_run)
+    images = data.load(tiny_recording).images
+    p, view = model.target_read(mparams, model.state(mparams, images))
+    d = float(np.mean(np.linalg.norm(np.asarray(p), axis=1) * R.TARGET_SCALE_M))
+    root = tmp_path_factory.mktemp("reach")
+    pol = learn(tiny_head_run, str(root / "pol"), "hidden=8", f"reach={d}")
+    npz = str(root / "policy.npz")
+    assert dreamjax_main(["export", "--policy", pol, "--out", npz]) == 0
+    return pol, npz, d, images, -float(np.mean(np.asarray(view)))
+
+
+def test_a_reach_policy_stops_where_the_target_head_agrees_on_the_robot(reach_export, tmp_path):
+    """reach d: the export carries P and d, and the robot's goal probability is H's
+    only where P puts the target in view within d metres, as JAX's agreed_goal and the
+    online decider (float64: to 1e-12)."""
+    pol, npz, d, images, shift = reach_export
+    meta = json.load(open(npz[:-4] + ".json"))
+    assert meta["reach_m"] == d and meta["target_scale_m"] == R.TARGET_SCALE_M
+    assert meta["networks"]["target"][0]["op"] == "dense" and "target/fc/kernel" in meta["arrays"]
+    _, model, mparams, _, actor = run.load_policy(pol)
+    head = mparams["target_head"]["fc"]
+    mparams = {**mparams, "target_head": {"fc": {**head, "bias": head["bias"].at[2].add(shift)}}}
+    robot, wide = Policy.load(npz), Policy.load(npz, dtype=np.float64)
+    for r in (robot, wide):
+        r.arrays["target/fc/bias"] = r.arrays["target/fc/bias"] + np.array([0, 0, shift], r.dtype)
+    s = model.state(mparams, images)
+    h = np.asarray(model.goal_prob(mparams, s))
+    want = np.asarray(R.agreed_goal(model, mparams, s, model.goal_prob(mparams, s), d))
+    _, g = robot.forward(images.astype(np.float32) / 255.0)
+    np.testing.assert_allclose(g, want, atol=1e-5)
+    assert (want == 0).any() and (want == h).any() and (h > 0).all()  # P agrees on some frames, not on others
+    decide = online.jax_decider(model, mparams, P.deterministic, actor, precision="float64", reach=d)
+    for image, w in zip(images, want):
+        (a, g), (b, k) = decide(0, image), wide.act(image, rgb=True)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+        assert abs(g - k) < 1e-12 and (g == 0) == (w == 0)
+    for change, message in ((lambda m: m.update(reach_m=-1.0), "reach_m must be a number >= 0"),
+                            (lambda m: m["networks"].pop("target"), "needs the target head")):
+        p = copy_export(npz, tmp_path / message.split()[0])
+        bad = json.load(open(p[:-4] + ".json"))
+        change(bad)
+        json.dump(bad, open(p[:-4] + ".json", "w"))
+        with pytest.raises(PolicyFileError, match=message):
+            Policy.load(p)
 
 
 def test_export_errors(tiny_run, tmp_path, exported):

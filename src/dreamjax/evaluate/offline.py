@@ -2,7 +2,8 @@
 
 Each trial starts from a recorded frame I_0 with a known pose: s_0 = Enc(I_0). The
 policy then acts on dreamed states only, s_t+1 = f(s_t, a_t), for up to 30 steps; the
-approach task stops when the goal detector fires, H(s_t+1) > 0.5, avoid always runs
+approach task stops when the goal detector fires, H(s_t+1) > 0.5 (for a policy
+learned with ``reach``, where the target head agrees as in its dreams), avoid always runs
 30 steps with d_v forced to 20 cm. The chosen actions are dead-reckoned from the
 recorded pose (``office.apply_action``) on the known geometry: the robot cannot drive
 through the target (it stops at contact, as in the world), while walls and furniture,
@@ -64,10 +65,12 @@ def dead_reckon(task: str, pose0, actions, mask, target_xy, target_radius) -> di
 
 
 def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, trials: int = 500, seed: int = 0,
-             horizon: int = common.HORIZON, chunk: int = 100, keep: int = 6):
+             horizon: int = common.HORIZON, chunk: int = 100, keep: int = 6, reach: float = 0.0):
     """Run ``trials`` offline trials from frames of ``rec`` drawn with ``seed``. Returns
     (result, the dreamed states (keep, T+1, *state) and H (keep, T+1) of the first
-    ``keep`` trials, for :func:`dream_vs_real`)."""
+    ``keep`` trials, for :func:`dream_vs_real`). ``reach`` d > 0: the robot stops where
+    H fires and the target head P agrees, the goal rule of a policy learned with
+    ``reach`` (``dream.rollout.agreed_goal``)."""
     R.check_task(task)
     frames = start_frames(rec)
     rng = np.random.default_rng(seed)
@@ -82,7 +85,7 @@ def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, tr
     def dream(pp, key, images):
         s0 = model.state(mparams, images)
         d = R.rollout(model, mparams, act, pp, key, s0, horizon, task, terminate=task == "approach",
-                      keep_states=True)
+                      keep_states=True, reach=reach)
         return d.actions, d.mask, d.goal, d.states
 
     records, kept = [], None

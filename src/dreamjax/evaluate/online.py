@@ -4,7 +4,8 @@ real-robot trials, Section 6.5).
 Each trial resets the world (seeded per trial) until the robot has the target in view
 and away from the goal, then runs frame -> Enc -> policy -> world step for up to 30
 steps. Approach stops when the policy's goal detector fires on the current frame,
-H(Enc(I)) > 0.5; avoid runs 30 steps with d_v forced to 20 cm. Contacts stop the
+H(Enc(I)) > 0.5 (for a policy learned with ``reach``, where the target head P agrees,
+``dream.rollout.agreed_goal``); avoid runs 30 steps with d_v forced to 20 cm. Contacts stop the
 robot as in recording. Success rules: ``evaluate/common.py``.
 
 ``decide`` is the policy's side of the loop: ``decide(key, image uint8 (H, W, 3)) ->
@@ -44,8 +45,9 @@ def _check_precision(precision: str):
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
 
 
-def jax_decider(model, mparams, policy, pparams, seed: int = 0, precision: str = "float32"):
-    """``decide(key_index, image) -> (action (3,), goal probability)`` through JAX."""
+def jax_decider(model, mparams, policy, pparams, seed: int = 0, precision: str = "float32", reach: float = 0.0):
+    """``decide(key_index, image) -> (action (3,), goal probability)`` through JAX; with
+    ``reach`` d > 0 the goal probability is 0 unless P agrees (``agreed_goal``)."""
     _check_precision(precision)
     wide = precision == "float64"
     with jax.enable_x64(wide):
@@ -57,7 +59,8 @@ def jax_decider(model, mparams, policy, pparams, seed: int = 0, precision: str =
     def step(key, images):
         s = model.state(mparams, images)
         a, _ = policy(pparams, key, s)
-        return a[0], model.goal_prob(mparams, s)[0]
+        g = model.goal_prob(mparams, s)
+        return a[0], (R.agreed_goal(model, mparams, s, g, reach) if reach else g)[0]
 
     def decide(i, image):
         with jax.enable_x64(wide):

@@ -4,7 +4,11 @@
 ``policy/conv_1/bias``, ``reward/conv_0/kernel``, ...) and ``meta/fingerprint``;
 ``policy.json`` beside it holds the schema version, the input preprocessing, the
 layer list of each network, every array's shape, the action bounds, the goal
-threshold and the fingerprint (a SHA-256 of the layers and shapes). :meth:`Policy.load`
+threshold, ``reach_m`` and the fingerprint (a SHA-256 of the layers and shapes). A
+policy learned with ``reach`` d > 0 also carries the target head P (``target/fc``): its
+goal probability is H's only where P puts the target in view within d metres, as in the
+dreams it learned in (``dreamjax.dream.rollout.agreed_goal``); schema version 1 had no
+``reach_m`` and reads as d = 0. :meth:`Policy.load`
 checks all of it and names what is wrong. This module imports only numpy (and OpenCV
 when a frame needs converting or resizing), never JAX.
 """
@@ -18,7 +22,8 @@ import zipfile
 
 import numpy as np
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READS = (1, 2)  # schema versions this module loads
 FORMAT = "dreamjax-policy"
 
 
@@ -82,6 +87,8 @@ class Policy:
         self.high = np.asarray(meta["actions"]["high"], self.dtype)
         self.goal_threshold = float(meta["goal_threshold"])
         self.networks = meta["networks"]
+        self.reach = float(meta.get("reach_m", 0.0))
+        self.target_scale = float(meta.get("target_scale_m", 0.0))
 
     @classmethod
     def load(cls, path: str, dtype=np.float32) -> "Policy":
@@ -99,12 +106,18 @@ class Policy:
             raise PolicyFileError(f"{jpath}: not readable as JSON ({e})") from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise PolicyFileError(f"{jpath}: not a dreamjax policy file (no \"format\": \"{FORMAT}\")")
-        if meta.get("schema_version") != SCHEMA_VERSION:
+        if meta.get("schema_version") not in READS:
             raise PolicyFileError(f"{jpath}: schema version {meta.get('schema_version')!r}; this module reads "
-                                  f"version {SCHEMA_VERSION}; export the policy again")
+                                  f"versions {READS}; export the policy again")
         for key in ("networks", "arrays", "fingerprint", "input", "actions", "goal_threshold"):
             if key not in meta:
                 raise PolicyFileError(f"{jpath}: missing field {key!r}")
+        reach = meta.get("reach_m", 0.0)
+        if not isinstance(reach, (int, float)) or not reach >= 0:
+            raise PolicyFileError(f"{jpath}: reach_m must be a number >= 0, got {reach!r}")
+        if reach and ("target" not in meta["networks"] or not meta.get("target_scale_m", 0) > 0):
+            raise PolicyFileError(f"{jpath}: reach_m = {reach} needs the target head (networks.target) and "
+                                  f"target_scale_m > 0")
         if fingerprint(meta["networks"], meta["arrays"]) != meta["fingerprint"]:
             raise PolicyFileError(f"{jpath}: the fingerprint does not match the layers and shapes it lists "
                                   f"(edited by hand?)")
@@ -163,10 +176,16 @@ class Policy:
         return run_layers(self.networks["policy"], self.arrays, "policy", s).reshape(s.shape[0], 3)
 
     def goal_prob(self, s) -> np.ndarray:
-        """H(s) (N,): the mean of the reward net's outputs, then a sigmoid."""
+        """H(s) (N,): the mean of the reward net's outputs, then a sigmoid; with
+        ``reach_m`` d > 0, 0 where P(s) does not put the target in view within d metres."""
         logit = run_layers(self.networks["reward"], self.arrays, "reward", s)
         logit = logit.reshape(s.shape[0], -1).mean(axis=1)
-        return 1.0 / (1.0 + np.exp(-logit))
+        g = 1.0 / (1.0 + np.exp(-logit))
+        if not self.reach:
+            return g
+        p = run_layers(self.networks["target"], self.arrays, "target", s)
+        near = (np.hypot(p[:, 0], p[:, 1]) * self.target_scale < self.reach) & (p[:, 2] > 0.0)
+        return np.where(near, g, 0.0)
 
     def to_action(self, u) -> np.ndarray:
         """Pre-squash u (..., 3) -> physical units: low + (tanh(u) + 1) / 2 (high - low),
