@@ -81,6 +81,26 @@ def test_aim_charges_each_taken_step_the_dreamed_bearing_of_the_target():
         R.rollout(AimingModel(), None, forward, None, make_key(0), s0, horizon=4, task="avoid", aim=2.0)
 
 
+class SoftModel(CountingModel):
+    """CountingModel whose goal probability rises with the count: H = count / goal step."""
+
+    def goal_prob(self, params, s):
+        return s[:, 0] / s[:, 1]
+
+
+def test_shaping_adds_w_times_the_change_of_h_on_each_taken_step():
+    """shaping w: r_t + w [H(s_t+1) - H(s_t)] on the steps taken (H = 0, .25, .5, .75:
+    the goal at step 3), nothing after the end; a return gains w [H(s_end) - H(s_0)]."""
+    s0 = jnp.array([[0.0, 4.0], [0.0, 10.0], [1.0, 10.0]])
+    d = R.rollout(SoftModel(), None, forward, None, make_key(0), s0, horizon=4, shaping=2.0)
+    np.testing.assert_allclose(d.rewards, [[-0.5, -0.5, 100.5, 0.0], [-0.8] * 4, [-0.8] * 4], atol=1e-5)
+    plain = R.rollout(SoftModel(), None, forward, None, make_key(0), s0, horizon=4)
+    np.testing.assert_allclose(d.returns - plain.returns, [2.0 * 0.75, 2.0 * 0.4, 2.0 * 0.4], atol=1e-5)
+    np.testing.assert_array_equal(d.mask, plain.mask)
+    with pytest.raises(ValueError, match="shaping > 0 is for the approach task"):
+        R.rollout(SoftModel(), None, forward, None, make_key(0), s0, horizon=4, task="avoid", shaping=1.0)
+
+
 def test_reach_counts_a_goal_only_where_the_target_head_agrees():
     """reach d: H's goal counts only where P puts the target in view within d metres
     (P's unit is TARGET_SCALE_M); elsewhere the dream goes on as if H had not fired."""

@@ -117,6 +117,25 @@ def test_the_penalty_lowers_each_dreamed_return_by_lambda_times_the_spread(algo)
         assert out[5.0]["return"] < out[0.0]["return"] - 0.1
 
 
+@pytest.mark.parametrize("algo", ["reinforce", "cmaes"])
+def test_shaping_reaches_each_learners_dreamed_return(algo):
+    """shaping w: the same dream (same key, same first policy) with each return
+    changed by w [H(s_end) - H(s_0)], for the gradient learners and CMA-ES alike; the
+    untrained H is near 0.5 everywhere, so the change is small but not zero."""
+    from dreamjax.learn import cmaes, reinforce
+    from dreamjax.rng import make_key
+
+    model, mparams, s0 = _untrained_model()
+    maker = reinforce.make if algo == "reinforce" else cmaes.make
+    out = {}
+    for w in (0.0, 1e3):
+        learner = maker(model, mparams, cfg("unused", algo, f"shaping={w}"))
+        _, out[w] = jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0)
+    assert abs(out[1e3]["return"] - out[0.0]["return"]) > 1e-3
+    if algo == "reinforce":
+        assert out[1e3]["length"] == out[0.0]["length"] and out[1e3]["goal_rate"] == out[0.0]["goal_rate"]
+
+
 @pytest.mark.parametrize("algo", ["actor-critic", "cmaes"])
 def test_aim_lowers_each_dreamed_return_by_the_bearing_cost(algo):
     """aim w with a target head: the same dream (same key, same first policy), every
@@ -158,11 +177,13 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
     with pytest.raises(run.LearnError, match="model.ensemble=1"):
         run.learn(str(tmp_path / "pen"), cfg(tiny_run, "reinforce", "penalty=1"), progress=False)
     assert not os.path.exists(tmp_path / "pen")
-    for name in ("aim", "reach"):
-        with pytest.raises(ValueError, match=f"{name}=1.0 reads where the approach target is"):
+    for name in ("aim", "reach", "shaping"):
+        with pytest.raises(ValueError, match=f"{name}=1.0 is for the approach task"):
             cfg(tiny_run, "reinforce", "task=avoid", f"{name}=1")
         with pytest.raises(ValueError, match=f"{name} must be >= 0"):
             cfg(tiny_run, "reinforce", f"{name}=-1")
+        if name == "shaping":
+            continue
         with pytest.raises(run.LearnError, match="has no in-view output; train one with --set train.target_pos"):
             run.learn(str(tmp_path / name), cfg(tiny_run, "reinforce", f"{name}=1"), progress=False)
         assert not os.path.exists(tmp_path / name)

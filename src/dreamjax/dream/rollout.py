@@ -35,6 +35,14 @@ centre; elsewhere the dream's goal probability is 0 and the dream goes on. Learn
 otherwise find actions under which H alone fires in the dream but the robot barely
 moves (measured in the README); fooling two heads trained on different labels at once
 is harder (beyond the paper, as the ensemble's every-member rule).
+
+With ``shaping`` w > 0 (approach) every step also gets w [H(s_t+1) - H(s_t)], the
+potential-based shaping of Ng et al. (1999) with the potential w H: summed over a
+trajectory it adds w [H(s_end) - H(s_0)], so it leaves the goal reward in charge but
+tells a trajectory that ends without a goal how close to one its last state looks.
+For far targets the dream's detector rarely fires within T steps, and every such
+trajectory earns the same -T without it (beyond the paper; measured in the README).
+H is the detector's own probability here, before ``reach`` asks P.
 """
 
 from __future__ import annotations
@@ -113,7 +121,7 @@ class Dream(NamedTuple):
 
 def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizon: int = 30,
             task: str = "approach", actions=None, terminate: bool = True, keep_states: bool = False,
-            penalty: float = 0.0, aim: float = 0.0, reach: float = 0.0) -> Dream:
+            penalty: float = 0.0, aim: float = 0.0, reach: float = 0.0, shaping: float = 0.0) -> Dream:
     """Dream B trajectories from s0 (B, *state).
 
     ``policy(policy_params, key, s) -> (actions (B, 3) physical, u (B, 3))``; or
@@ -121,9 +129,12 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
     taken from ``actions``). ``terminate=False`` runs all T steps regardless of H;
     ``penalty`` lambda subtracts lambda u_t from every step's reward, ``aim`` w the
     aiming cost of :func:`aim_cost` (approach only); ``reach`` d > 0 counts a goal only
-    where P agrees (:func:`agreed_goal`).
+    where P agrees (:func:`agreed_goal`); ``shaping`` w adds w [H(s_t+1) - H(s_t)] to
+    every step's reward (approach only).
     """
     check_task(task)
+    if shaping and task != "approach":
+        raise ValueError(f"shaping > 0 is for the approach task, got task {task!r}")
     if (aim or reach) and (task != "approach" or not model.cfg.target_view):
         raise ValueError("aim > 0 and reach > 0 need the approach task and a model whose target head tells whether "
                          "the target is in view (train.target_view_weight > 0)")
@@ -135,31 +146,34 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
     else:
         xs = None
     keys = jax.random.split(key, horizon)
-    g0 = goal_prob(s0, model.goal_prob(params, s0))
+    h0 = model.goal_prob(params, s0)
+    g0 = goal_prob(s0, h0)
     alive0 = (g0 <= GOAL_THRESHOLD) if terminate else jnp.ones((b,), bool)
 
     def step(carry, inp):
-        s, alive = carry
+        s, alive, h = carry
         k, given = inp
         if given is None:
             a, u = policy(policy_params, k, s)
         else:
             a, u = given, jnp.zeros_like(given)
-        s_next, g, u_t = model.dream_step(params, s, a)
-        g = goal_prob(s_next, g)
+        s_next, h_next, u_t = model.dream_step(params, s, a)
+        g = goal_prob(s_next, h_next)
         hit = g > GOAL_THRESHOLD
         m = alive.astype(jnp.float32)
         r = reward(task, hit, a) - penalty * u_t
         if aim:
             r = r - aim * aim_cost(model, params, s_next)
+        if shaping:
+            r = r + shaping * (h_next - h)
         r = r * m
         alive_next = alive & ~hit if terminate else alive
         keep = alive.reshape((b,) + (1,) * (s.ndim - 1))
         s_next = jnp.where(keep, s_next, s)
         out = (a, u, r, m, g, s_next if keep_states else None, u_t * m)
-        return (s_next, alive_next), out
+        return (s_next, alive_next, jnp.where(alive, h_next, h)), out
 
-    _, (a, u, r, m, g, states, spread) = jax.lax.scan(step, (s0, alive0), (keys, xs))
+    _, (a, u, r, m, g, states, spread) = jax.lax.scan(step, (s0, alive0, h0), (keys, xs))
     t_first = lambda x: None if x is None else jnp.swapaxes(x, 0, 1)
     goal = jnp.concatenate([g0[:, None], t_first(g)], axis=1)
     if keep_states:

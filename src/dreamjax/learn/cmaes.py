@@ -61,8 +61,7 @@ def make(model, mparams, cfg: LearnConfig) -> Learner:
 
     def score(nets, key, s0):
         one = lambda net: R.rollout(model, mparams, P.deterministic, actor(net), key, s0, c.horizon,
-                                    cfg.task, penalty=cfg.penalty, aim=cfg.aim,
-                                    reach=cfg.reach).returns.mean()
+                                    cfg.task, **cfg.rewards).returns.mean()
         return jax.vmap(one)(nets)
 
     base = es_learner(score, first["net"], c, lambda k: P.init_actor(k, shape, cfg.hidden)["net"])

@@ -73,7 +73,9 @@ class LearnConfig:
     the dense aiming cost per dreamed approach step of REINFORCE, actor-critic and
     CMA-ES (``dream.rollout.aim_cost``; beyond the paper); ``reach`` d > 0 metres, with
     the same kind of model, counts a dreamed goal of those learners only where P puts
-    the target in view within d m (``dream.rollout.agreed_goal``; beyond the paper)."""
+    the target in view within d m (``dream.rollout.agreed_goal``; beyond the paper);
+    ``shaping`` w, approach, the potential-based shaping w [H(s_t+1) - H(s_t)] of
+    every dreamed step of those learners (``dream.rollout``; beyond the paper)."""
 
     model: str = ""
     algo: str = "actor-critic"
@@ -85,6 +87,7 @@ class LearnConfig:
     penalty: float = 0.0
     aim: float = 0.0
     reach: float = 0.0
+    shaping: float = 0.0
     rl: RLConfig = RLConfig()
     cmaes: CMAESConfig = CMAESConfig()
     mpc: MPCConfig = MPCConfig()
@@ -95,11 +98,13 @@ class LearnConfig:
         R.check_task(self.task)
         if self.starts not in R.STARTS:
             raise ValueError(f"starts must be one of {R.STARTS}, got {self.starts!r}")
-        for name, v in (("penalty", self.penalty), ("aim", self.aim), ("reach", self.reach)):
+        for name, v in (("penalty", self.penalty), ("aim", self.aim), ("reach", self.reach),
+                        ("shaping", self.shaping)):
             if not v >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {v}")
             if v and name != "penalty" and self.task != "approach":
-                raise ValueError(f"{name}={v} reads where the approach target is; the task is {self.task!r}")
+                raise ValueError(f"{name}={v} is for the approach task (it reads its target or goal); the task is "
+                                 f"{self.task!r}")
         if not 0.0 <= self.mix <= 1.0:
             raise ValueError(f"mix must be in [0, 1], got {self.mix}")
         if self.cmaes.form not in ("auto", "sep", "full"):
@@ -112,6 +117,11 @@ class LearnConfig:
                         ("hidden", self.hidden)):
             if v < 1:
                 raise ValueError(f"{name} must be >= 1, got {v}")
+
+    @property
+    def rewards(self) -> dict:
+        """The reward terms beyond the paper's, as ``dream.rollout``'s keywords."""
+        return {"penalty": self.penalty, "aim": self.aim, "reach": self.reach, "shaping": self.shaping}
 
     @property
     def updates(self) -> int:
@@ -164,7 +174,7 @@ def gradient_learner(model, mparams, cfg: LearnConfig, loss_fn, critic: bool) ->
 
     def update(key, state, s0):
         d = R.rollout(model, mparams, P.sample, state["params"]["actor"], key, s0, rl.horizon, cfg.task,
-                      keep_states=True, penalty=cfg.penalty, aim=cfg.aim, reach=cfg.reach)
+                      keep_states=True, **cfg.rewards)
         (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"], d, rl.gamma)
         updates, opt_state = opt.update(grads, state["opt_state"], state["params"])
         params = optax.apply_updates(state["params"], updates)
