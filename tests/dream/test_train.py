@@ -168,14 +168,18 @@ def test_an_ensemble_trains_every_member_and_resumes(tiny_recording, tmp_path, i
     fresh = {**params, "transition": model.init(make_key(5))["transition"]}
     err = lambda p: jnp.sum((model.step_members(p, model.tile(s), a_t) - target) ** 2, axis=(2, 3, 4)).mean(1)
     assert np.all(err(params) < 0.7 * err(fresh))  # every member fitted, not just their mean
-    part = str(tmp_path / "part")
-    disarm = interrupt_after_first_checkpoint()
-    with pytest.raises(KeyboardInterrupt):
-        train.train(part, cfg, progress=False)
-    disarm()
-    train.train(part, cfg, resume=True, progress=False)
-    resumed = train.load_run(part)[1]
-    jax.tree_util.tree_map(np.testing.assert_array_equal, params, resumed)
+    small = tiny_cfg(tiny_recording, "train.epochs=2", "model.ensemble=3", "train.rollout_steps=2",
+                     "train.bootstrap=true")  # resuming does not need the wide members
+    runs = {}
+    for name in ("whole", "part"):
+        runs[name] = str(tmp_path / f"small_{name}")
+        if name == "part":
+            disarm = interrupt_after_first_checkpoint()
+            with pytest.raises(KeyboardInterrupt):
+                train.train(runs[name], small, progress=False)
+            disarm()
+        train.train(runs[name], small, resume=name == "part", progress=False)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, *(train.load_run(r)[1] for r in runs.values()))
 
 
 def test_bootstrap_counts_weigh_each_members_examples(tiny_recording):
