@@ -156,25 +156,48 @@ def cmd_dream(args):
     print(f"wrote {args.out}")
 
 
+def _seeds(text: str) -> list:
+    """'0,1,2' -> [0, 1, 2], with an error that names --seeds."""
+    try:
+        return [int(t) for t in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--seeds takes comma-separated integers, e.g. 0,1,2; got {text!r}") from None
+
+
 def cmd_learn(args):
+    import numpy as np
+
     from dreamjax import config as C
     from dreamjax.dream import train
     from dreamjax.learn import common, run
 
-    if args.resume and os.path.exists(os.path.join(args.out, "config.json")):
-        if args.overrides or args.model or args.algo or args.task or args.starts:
+    seeds = _seeds(args.seeds) if args.seeds else None
+    saved = next((os.path.join(args.out, f) for f in ("config.json", run.SWEEP_FILE)
+                  if os.path.exists(os.path.join(args.out, f))), None)
+    if args.resume and saved:
+        if args.overrides or args.model or args.algo or args.task or args.starts or args.seeds:
             raise ValueError("--resume continues a run with its own config: give only --out")
-        cfg = C.from_dict(common.LearnConfig, train.read_json(os.path.join(args.out, "config.json"))["config"])
+        record = train.read_json(saved)
+        cfg, seeds = C.from_dict(common.LearnConfig, record["config"]), record.get("seeds")
     else:
         given = {k: v for k, v in dict(model=args.model, algo=args.algo, task=args.task, starts=args.starts).items()
                  if v is not None}
         cfg = C.apply_overrides(common.LearnConfig(**given), args.overrides)
-    last = run.learn(args.out, cfg, resume=args.resume, progress=not args.quiet)
-    if last:
-        print(f"{args.out}: {cfg.algo} ({cfg.task}, {cfg.starts} starts) after {last['update']} updates: mean dreamed "
-              f"return {last['return']:.2f}" + (f", goal rate {last['goal_rate']:.2f}" if "goal_rate" in last else ""))
+    if seeds is None:
+        runs = [(args.out, run.learn(args.out, cfg, resume=args.resume, progress=not args.quiet))]
     else:
-        print(f"{args.out}: {cfg.algo} needs no learning; its config is saved for evaluate")
+        lasts = run.sweep(args.out, cfg, seeds, resume=args.resume, progress=not args.quiet)
+        runs = [(os.path.join(args.out, f"seed_{s}"), last) for s, last in zip(seeds, lasts)]
+    for out, last in runs:
+        if last:
+            print(f"{out}: {cfg.algo} ({cfg.task}, {cfg.starts} starts) after {last['update']} updates: mean dreamed "
+                  f"return {last['return']:.2f}" + (f", goal rate {last['goal_rate']:.2f}" if "goal_rate" in last
+                                                     else ""))
+        else:
+            print(f"{out}: {cfg.algo} needs no learning; its config is saved for evaluate")
+    if len(runs) > 1 and runs[0][1]:
+        r = np.array([last["return"] for _, last in runs])
+        print(f"{args.out}: mean dreamed return over {len(runs)} seeds {r.mean():.2f} +- {r.std():.2f}")
 
 
 def cmd_evaluate(args):
@@ -360,6 +383,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", choices=["approach", "avoid"])
     p.add_argument("--starts", choices=["random", "real", "combined"], help="dream start states (default combined)")
     p.add_argument("--out", required=True, help="policy run folder, e.g. runs/conv-ac")
+    p.add_argument("--seeds", help="comma-separated seeds learned in one compiled program, one after another, into "
+                   "OUT/seed_N (one policy run folder each), e.g. 0,1,2")
     _run_arguments(p, "rl.iterations=2000 rl.lr=0.01 cmaes.population=128 seed=1")
     p.set_defaults(func=cmd_learn)
 

@@ -61,6 +61,77 @@ def test_same_seed_same_policy_other_seed_other_policy(tiny_run, tmp_path):
     assert not all(np.array_equal(x, y) for x, y in zip(a, c))
 
 
+@pytest.mark.parametrize("algo", ["reinforce", "cmaes"])
+def test_a_seed_sweep_gives_each_seed_its_own_runs_numbers(tiny_run, tmp_path, algo):
+    """Seeds in one compiled program: each seed folder holds exactly the policy and
+    the metrics of that seed learned alone, and the seeds differ (under vmap, rbg
+    keys would give seed 3 a block of seed 0's numbers). Separable CMA-ES, as the
+    paper-size actor gets; full CMA-ES's eigendecomposition differs in round-off
+    inside the program, which its samples amplify."""
+    c = cfg(tiny_run, algo, "cmaes.form=sep")
+    run.sweep(str(tmp_path / "sweep"), c, [0, 3], progress=False)
+    assert json.load(open(tmp_path / "sweep" / "sweep.json"))["seeds"] == [0, 3]
+    for seed in (0, 3):
+        alone, folder = str(tmp_path / f"alone{seed}"), str(tmp_path / "sweep" / f"seed_{seed}")
+        run.learn(alone, dataclasses.replace(c, seed=seed), progress=False)
+        assert json.load(open(os.path.join(folder, "config.json")))["config"]["seed"] == seed
+        assert json.load(open(os.path.join(folder, "metrics.json"))) == json.load(
+            open(os.path.join(alone, "metrics.json")))
+        for a, b in zip(jax.tree_util.tree_leaves(actor(folder)), jax.tree_util.tree_leaves(actor(alone))):
+            np.testing.assert_array_equal(a, b)
+    a, b = (jax.tree_util.tree_leaves(actor(str(tmp_path / "sweep" / f"seed_{s}"))) for s in (0, 3))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def test_a_sweep_resumes_where_one_seed_got_a_chunk_ahead(tiny_run, tmp_path, monkeypatch):
+    """Interrupted after seed 0 saved update 4 but before seed 1 did: the resumed
+    sweep restarts both from update 2 and ends as an uninterrupted sweep."""
+    c = cfg(tiny_run, "actor-critic")
+    run.sweep(str(tmp_path / "whole"), c, [0, 1], progress=False)
+    parts = str(tmp_path / "parts")
+    real_write = run.data.write_json
+
+    def write(path, obj):
+        if path.endswith(os.path.join("seed_1", "state.json")) and obj["updates"] == 4:
+            raise KeyboardInterrupt
+        real_write(path, obj)
+
+    monkeypatch.setattr(run.data, "write_json", write)
+    with pytest.raises(KeyboardInterrupt):
+        run.sweep(parts, c, [0, 1], progress=False)
+    monkeypatch.setattr(run.data, "write_json", real_write)
+    assert [json.load(open(os.path.join(parts, f"seed_{s}", "state.json")))["updates"] for s in (0, 1)] == [4, 2]
+    with pytest.raises(run.LearnError, match="pass --resume"):
+        run.sweep(parts, c, [0, 1], progress=False)
+    with pytest.raises(run.LearnError, match="other seeds"):
+        run.sweep(parts, c, [0, 2], resume=True, progress=False)
+    run.sweep(parts, c, [0, 1], resume=True, progress=False)
+    for s in (0, 1):
+        whole_s, parts_s = (os.path.join(r, f"seed_{s}") for r in (str(tmp_path / "whole"), parts))
+        for a, b in zip(jax.tree_util.tree_leaves(actor(whole_s)), jax.tree_util.tree_leaves(actor(parts_s))):
+            np.testing.assert_array_equal(a, b)
+        assert json.load(open(os.path.join(parts_s, "metrics.json"))) == json.load(
+            open(os.path.join(whole_s, "metrics.json")))
+
+
+def test_cli_seed_sweep_learns_resumes_and_names_its_runs(tiny_run, tmp_path, capsys):
+    out = str(tmp_path / "sw")
+    args = ["learn", "--model", tiny_run, "--algo", "cmaes", "--out", out, "--seeds", "1,2", "--set", *SMALL]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert os.path.join(out, "seed_2") in printed and "over 2 seeds" in printed
+    assert main(["learn", "--out", out, "--resume"]) == 0  # already done: nothing to add
+    assert json.load(open(os.path.join(out, "seed_1", "state.json")))["updates"] == 2
+    capsys.readouterr()
+    assert main(["evaluate", "--policy", out]) == 2
+    assert "is a seed sweep; give one of its runs" in capsys.readouterr().err
+    assert main(args[:-len(SMALL) - 1] + ["--seeds", "1,x"]) == 2
+    assert "--seeds takes comma-separated integers" in capsys.readouterr().err
+    with pytest.raises(run.LearnError, match="distinct seeds"):
+        run.sweep(str(tmp_path / "dup"), cfg(tiny_run, "cmaes"), [1, 1], progress=False)
+    assert not os.path.exists(tmp_path / "dup")
+
+
 def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tiny_run, tmp_path):
     out = str(tmp_path / "nan")
     with pytest.raises(run.LearnError, match="non-finite"):

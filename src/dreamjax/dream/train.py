@@ -367,10 +367,15 @@ def _checkpointer():
     return ocp.StandardCheckpointer()
 
 
+def checkpoint_path(run: str, step: int, prefix: str = "epoch") -> str:
+    """The absolute path of the checkpoint ``checkpoints/<prefix>_NNNN`` of ``run``."""
+    return os.path.abspath(os.path.join(run, "checkpoints", f"{prefix}_{step:04d}"))
+
+
 def save_checkpoint(run: str, step: int, params, opt_state, prefix: str = "epoch") -> str:
     """Write ``checkpoints/<prefix>_NNNN/{params,opt_state}`` (Orbax, atomic per item).
     Learners store their actor as ``params`` and their whole state as ``opt_state``."""
-    path = os.path.abspath(os.path.join(run, "checkpoints", f"{prefix}_{step:04d}"))
+    path = checkpoint_path(run, step, prefix)
     if os.path.exists(path):
         shutil.rmtree(path)
     ckpt = _checkpointer()

@@ -6,7 +6,8 @@ latest checkpoint), ``checkpoints/update_NNNN/{params,opt_state}`` (the actor an
 learner's whole state, Orbax) and ``learning_curve.png``. Updates run in compiled
 chunks of ``rl.chunk`` (or ``cmaes.chunk``) with a checkpoint after each, so an
 interrupted run resumes with ``--resume`` and ends where an uninterrupted one would:
-update i always uses the key fold_in(key(seed), i).
+update i always uses the key fold_in(key(seed), i). ``sweep`` learns several seeds
+in one compiled program into one such folder per seed (``out/seed_N``).
 
 ``mpc`` and ``constant`` learn nothing; their folders hold the config that
 :func:`load_policy` turns into a controller.
@@ -14,6 +15,7 @@ update i always uses the key fold_in(key(seed), i).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import jax
@@ -35,6 +37,7 @@ from dreamjax.rng import make_key
 
 MAKERS = {"reinforce": reinforce.make, "actor-critic": actor_critic.make, "cmaes": cmaes.make}
 INIT_STREAM = 7_000_001
+SWEEP_FILE = "sweep.json"
 
 
 class LearnError(StageError):
@@ -74,9 +77,79 @@ def _model_path(cfg: LearnConfig, saved: dict) -> str:
 def learn(out: str, cfg: LearnConfig, resume: bool = False, progress: bool = True) -> dict:
     """Learn a policy in the dream of ``cfg.model`` into ``out``; returns the last
     update's metrics."""
+    return _learn([out], [cfg], resume, progress)[0]
+
+
+def sweep(out: str, cfg: LearnConfig, seeds, resume: bool = False, progress: bool = True) -> list:
+    """Learn one policy per seed in one compiled program into ``out/seed_N``: each is
+    a plain policy run folder with ``cfg.seed = N`` and the numbers that a run of that
+    seed alone gives (full CMA-ES, for actors up to ``cmaes.full_max_dims``
+    parameters, up to the round-off of its eigendecomposition, which its samples
+    amplify). ``out/sweep.json`` records the seeds and the config. Returns
+    each seed's last metrics.
+
+    The seeds run one after another inside the program (``lax.map``), not vmapped
+    (DESIGN.md convention 4 asks for vmap): under vmap the ``rbg`` generator's random
+    bits come from the first member's key alone (``lax.rng_bit_generator``'s batching
+    rule), so vmapped seeds would not draw the numbers of the seeds they are named for."""
+    seeds = [int(s) for s in seeds]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise LearnError(f"--seeds needs distinct seeds, got {seeds}")
+    loaded = load_model(cfg)
+    path = os.path.join(out, SWEEP_FILE)
+    record = {"seeds": seeds, "config": C.to_dict(dataclasses.replace(cfg, seed=seeds[0]))}
+    if os.path.exists(path):
+        if not resume:
+            raise LearnError(f"{out} already holds a seed sweep; pass --resume to continue it, or choose another --out")
+        if train.read_json(path) != record:
+            raise LearnError(f"{out}: --resume with other seeds or another config than its {SWEEP_FILE}")
+    else:
+        os.makedirs(out, exist_ok=True)
+        data.write_json(path, record)
+    folders = [os.path.join(out, f"seed_{s}") for s in seeds]
+    return _learn(folders, [dataclasses.replace(cfg, seed=s) for s in seeds], resume, progress, loaded)
+
+
+def _prepare(out: str, cfg: LearnConfig, mcfg, resume: bool) -> None:
+    """Check that ``out`` may be (re)started and write its config.json."""
     state_path, cfg_path = os.path.join(out, "state.json"), os.path.join(out, "config.json")
     if os.path.exists(state_path) and not resume:
         raise LearnError(f"{out} already holds a policy run; pass --resume to continue it, or choose another --out")
+    if resume and os.path.exists(cfg_path):
+        saved = C.from_dict(LearnConfig, train.read_json(cfg_path)["config"])
+        if saved != cfg:
+            raise LearnError(f"{out}: --resume with a different config than the run's config.json")
+    else:
+        os.makedirs(out, exist_ok=True)
+        data.write_json(cfg_path, {"config": C.to_dict(cfg), "model_abspath": os.path.abspath(cfg.model),
+                                   "model_config": C.to_dict(mcfg)})
+
+
+def _member(tree, i: int):
+    """Seed ``i``'s slice of a tree stacked over seeds."""
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def _restore(folders, learner, state):
+    """``(updates done, stacked state, histories)`` from the seed folders' checkpoints:
+    all resume at the fewest updates any of them saved (an interruption between their
+    writes leaves one a chunk ahead; its previous checkpoint is kept)."""
+    sts = [train.read_json(p) if os.path.exists(p := os.path.join(f, "state.json")) else {} for f in folders]
+    done = min(st.get("updates", 0) if st.get("checkpoint") else 0 for st in sts)
+    if done == 0:
+        return 0, state, [[] for _ in folders]
+    members = []
+    for i, f in enumerate(folders):
+        like = _member(state, i)
+        members.append(train.restore_checkpoint(train.checkpoint_path(f, done, "update"), learner.policy(like),
+                                                like)["opt_state"])
+    histories = [train.read_json(os.path.join(f, "metrics.json"))["updates"][:done] for f in folders]
+    return done, jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members), histories
+
+
+def load_model(cfg: LearnConfig):
+    """``(model, params, model config)`` of ``cfg.model``, checked against the reward
+    terms that ``cfg`` asks of it."""
     if not cfg.model:
         raise LearnError("--model (a train-model run folder) is required")
     model, mparams, mcfg = train.load_run(cfg.model)
@@ -87,32 +160,34 @@ def learn(out: str, cfg: LearnConfig, resume: bool = False, progress: bool = Tru
         raise LearnError(f"aim={cfg.aim} and reach={cfg.reach} read where the target is and whether it is in view "
                          f"from the target head P, but {cfg.model} has no in-view output; train one with --set "
                          "train.target_pos_weight=3000 train.target_view_weight=100")
-    if resume and os.path.exists(cfg_path):
-        saved = C.from_dict(LearnConfig, train.read_json(cfg_path)["config"])
-        if saved != cfg:
-            raise LearnError(f"{out}: --resume with a different config than the run's config.json")
-    else:
-        os.makedirs(out, exist_ok=True)
-        data.write_json(cfg_path, {"config": C.to_dict(cfg), "model_abspath": os.path.abspath(cfg.model),
-                                   "model_config": C.to_dict(mcfg)})
+    return model, mparams, mcfg
+
+
+def _learn(folders: list, cfgs: list, resume: bool, progress: bool, loaded=None) -> list:
+    """Learn one policy per (folder, config); the configs differ only in their seed;
+    ``loaded`` is :func:`load_model`'s result if the caller has it. Every chunk of
+    updates runs for all seeds in one call, then each seed's checkpoint, metrics and
+    state.json are written, then old checkpoints are pruned."""
+    cfg = cfgs[0]
+    model, mparams, mcfg = loaded or load_model(cfg)
+    for out, c in zip(folders, cfgs):
+        _prepare(out, c, mcfg, resume)
     if cfg.algo not in MAKERS:
-        data.write_json(state_path, {"updates": 0, "checkpoint": None})
-        return {}
+        for out in folders:
+            data.write_json(os.path.join(out, "state.json"), {"updates": 0, "checkpoint": None})
+        return [{} for _ in folders]
 
     learner = MAKERS[cfg.algo](model, mparams, cfg)
     shape = mcfg.model.state_shape()
     bank = jnp.asarray(real_bank(model, mparams, mcfg, cfg.model)) if cfg.starts != "random" else jnp.zeros((1, *shape))
-    key = make_key(cfg.seed)
-    state = jax.jit(learner.init)(jax.random.fold_in(key, INIT_STREAM))
-    done, history = 0, []
-    if resume and os.path.exists(state_path):
-        st = train.read_json(state_path)
-        if st.get("checkpoint"):
-            restored = train.restore_checkpoint(os.path.join(out, st["checkpoint"]), learner.policy(state), state)
-            state, done = restored["opt_state"], st["updates"]
-            history = train.read_json(os.path.join(out, "metrics.json"))["updates"][:done]
+    keys = jnp.stack([make_key(c.seed) for c in cfgs])
+    state = jax.jit(lambda ks: jax.lax.map(lambda k: learner.init(jax.random.fold_in(k, INIT_STREAM)), ks))(keys)
+    done, histories = 0, [[] for _ in folders]
+    if resume:
+        done, state, histories = _restore(folders, learner, state)
 
-    def chunk(state, idx, bank):
+    def chunk(state, key, idx, bank):
+        """One seed's updates ``idx``: update i uses fold_in(key, i)."""
         def body(state, i):
             k_start, k_update = jax.random.split(jax.random.fold_in(key, i))
             s0 = R.start_states(k_start, cfg.batch, cfg.starts, bank, cfg.mix)
@@ -120,32 +195,41 @@ def learn(out: str, cfg: LearnConfig, resume: bool = False, progress: bool = Tru
 
         return jax.lax.scan(body, state, idx)
 
-    run_chunk = jax.jit(chunk)
+    run_chunk = jax.jit(lambda state, keys, idx, bank: jax.lax.map(lambda sk: chunk(*sk, idx, bank), (state, keys)))
     unit = "gen" if cfg.algo == "cmaes" else "it"
+    seeds = f" x {len(cfgs)} seeds" if len(cfgs) > 1 else ""
     bar = tqdm(total=cfg.updates, initial=done, disable=not progress, unit=unit, dynamic_ncols=True,
-               desc=f"{cfg.algo} {cfg.task}")
+               desc=f"{cfg.algo} {cfg.task}{seeds}")
     while done < cfg.updates:
         n = min(cfg.chunk, cfg.updates - done)
-        new_state, m = run_chunk(state, done + jnp.arange(n), bank)
+        new_state, m = run_chunk(state, keys, done + jnp.arange(n), bank)
         m = {k: np.asarray(v, np.float64) for k, v in m.items()}
-        if not np.isfinite(m["return"]).all() or not all(
-                np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(learner.policy(new_state))):
+        bad = [c.seed for i, c in enumerate(cfgs) if not np.isfinite(m["return"][i]).all() or not all(
+            np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(learner.policy(_member(new_state, i))))]
+        if bad:
             bar.close()
-            raise LearnError(f"non-finite return or parameters in updates {done + 1}-{done + n}; stopped. The last "
-                             f"good checkpoint (update {done}) is kept in {out}; try a lower learning rate")
+            raise LearnError(f"non-finite return or parameters in updates {done + 1}-{done + n} (seed "
+                             f"{', '.join(map(str, bad))}); stopped. The last good checkpoint (update {done}) is kept "
+                             f"in {', '.join(folders)}; try a lower learning rate")
         state = new_state
-        history += [{"update": done + j + 1, **{k: float(v[j]) for k, v in m.items()}} for j in range(n)]
         done += n
-        ckpt = train.save_checkpoint(out, done, learner.policy(state), state, prefix="update")
-        data.write_json(os.path.join(out, "metrics.json"), {"updates": history})
-        data.write_json(state_path, {"updates": done, "checkpoint": os.path.relpath(ckpt, out)})
-        train.prune_checkpoints(out, keep=os.path.basename(ckpt), prefix="update")
+        ckpts = []
+        for i, (out, history) in enumerate(zip(folders, histories)):
+            history += [{"update": done - n + j + 1, **{k: float(v[i, j]) for k, v in m.items()}} for j in range(n)]
+            one = _member(state, i)
+            ckpts.append(train.save_checkpoint(out, done, learner.policy(one), one, prefix="update"))
+            data.write_json(os.path.join(out, "metrics.json"), {"updates": history})
+            data.write_json(os.path.join(out, "state.json"), {"updates": done,
+                                                              "checkpoint": os.path.relpath(ckpts[-1], out)})
+        for out, ckpt in zip(folders, ckpts):
+            train.prune_checkpoints(out, keep=os.path.basename(ckpt), prefix="update")
         bar.update(n)
-        bar.set_postfix({k: f"{history[-1][k]:.3g}" for k in ("return", "goal_rate") if k in history[-1]},
-                        refresh=False)
+        bar.set_postfix({k: f"{np.mean([h[-1][k] for h in histories]):.3g}" for k in ("return", "goal_rate")
+                         if k in histories[0][-1]}, refresh=False)
     bar.close()
-    draw_curve(out, history, cfg)
-    return history[-1] if history else {}
+    for out, c, history in zip(folders, cfgs, histories):
+        draw_curve(out, history, c)
+    return [history[-1] if history else {} for history in histories]
 
 
 def draw_curve(out: str, history: list, cfg: LearnConfig) -> None:
@@ -162,6 +246,10 @@ def load_policy(run: str):
     """``(cfg, model, mparams, policy, policy_params)`` of a learn run folder, where
     ``policy(policy_params, key, s) -> (actions, u)`` acts deterministically."""
     cfg_path, state_path = os.path.join(run, "config.json"), os.path.join(run, "state.json")
+    if not os.path.isfile(cfg_path) and os.path.isfile(os.path.join(run, SWEEP_FILE)):
+        seeds = train.read_json(os.path.join(run, SWEEP_FILE)).get("seeds", [])
+        raise LearnError(f"{run} is a seed sweep; give one of its runs, e.g. "
+                         f"{os.path.join(run, f'seed_{seeds[0] if seeds else 0}')}")
     for p in (cfg_path, state_path):
         if not os.path.isfile(p):
             raise LearnError(f"{p} not found: is {run} a `learn` output folder (and did it finish a chunk)?")
