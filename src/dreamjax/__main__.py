@@ -187,7 +187,7 @@ def cmd_learn(args):
         runs = [(args.out, run.learn(args.out, cfg, resume=args.resume, progress=not args.quiet))]
     else:
         lasts = run.sweep(args.out, cfg, seeds, resume=args.resume, progress=not args.quiet)
-        runs = [(os.path.join(args.out, f"seed_{s}"), last) for s, last in zip(seeds, lasts)]
+        runs = [(run.seed_folder(args.out, s), last) for s, last in zip(seeds, lasts)]
     for out, last in runs:
         if last:
             print(f"{out}: {cfg.algo} ({cfg.task}, {cfg.starts} starts) after {last['update']} updates: mean dreamed "

@@ -106,8 +106,13 @@ def sweep(out: str, cfg: LearnConfig, seeds, resume: bool = False, progress: boo
     else:
         os.makedirs(out, exist_ok=True)
         data.write_json(path, record)
-    folders = [os.path.join(out, f"seed_{s}") for s in seeds]
+    folders = [seed_folder(out, s) for s in seeds]
     return _learn(folders, [dataclasses.replace(cfg, seed=s) for s in seeds], resume, progress, loaded)
+
+
+def seed_folder(out: str, seed: int) -> str:
+    """The policy run folder of ``seed`` in the sweep ``out``."""
+    return os.path.join(out, f"seed_{seed}")
 
 
 def _prepare(out: str, cfg: LearnConfig, mcfg, resume: bool) -> None:
@@ -128,6 +133,12 @@ def _prepare(out: str, cfg: LearnConfig, mcfg, resume: bool) -> None:
 def _member(tree, i: int):
     """Seed ``i``'s slice of a tree stacked over seeds."""
     return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def _finite(returns, policy) -> bool:
+    """Whether a seed's returns (n,) and policy parameters are all finite."""
+    return bool(np.isfinite(returns).all()) and all(np.isfinite(np.asarray(x)).all()
+                                                    for x in jax.tree_util.tree_leaves(policy))
 
 
 def _restore(folders, learner, state):
@@ -204,8 +215,8 @@ def _learn(folders: list, cfgs: list, resume: bool, progress: bool, loaded=None)
         n = min(cfg.chunk, cfg.updates - done)
         new_state, m = run_chunk(state, keys, done + jnp.arange(n), bank)
         m = {k: np.asarray(v, np.float64) for k, v in m.items()}
-        bad = [c.seed for i, c in enumerate(cfgs) if not np.isfinite(m["return"][i]).all() or not all(
-            np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(learner.policy(_member(new_state, i))))]
+        members = [_member(new_state, i) for i in range(len(cfgs))]
+        bad = [c.seed for c, one, ret in zip(cfgs, members, m["return"]) if not _finite(ret, learner.policy(one))]
         if bad:
             bar.close()
             raise LearnError(f"non-finite return or parameters in updates {done + 1}-{done + n} (seed "
@@ -214,9 +225,8 @@ def _learn(folders: list, cfgs: list, resume: bool, progress: bool, loaded=None)
         state = new_state
         done += n
         ckpts = []
-        for i, (out, history) in enumerate(zip(folders, histories)):
+        for i, (out, history, one) in enumerate(zip(folders, histories, members)):
             history += [{"update": done - n + j + 1, **{k: float(v[i, j]) for k, v in m.items()}} for j in range(n)]
-            one = _member(state, i)
             ckpts.append(train.save_checkpoint(out, done, learner.policy(one), one, prefix="update"))
             data.write_json(os.path.join(out, "metrics.json"), {"updates": history})
             data.write_json(os.path.join(out, "state.json"), {"updates": done,
@@ -247,9 +257,8 @@ def load_policy(run: str):
     ``policy(policy_params, key, s) -> (actions, u)`` acts deterministically."""
     cfg_path, state_path = os.path.join(run, "config.json"), os.path.join(run, "state.json")
     if not os.path.isfile(cfg_path) and os.path.isfile(os.path.join(run, SWEEP_FILE)):
-        seeds = train.read_json(os.path.join(run, SWEEP_FILE)).get("seeds", [])
-        raise LearnError(f"{run} is a seed sweep; give one of its runs, e.g. "
-                         f"{os.path.join(run, f'seed_{seeds[0] if seeds else 0}')}")
+        seeds = train.read_json(os.path.join(run, SWEEP_FILE)).get("seeds") or [0]
+        raise LearnError(f"{run} is a seed sweep; give one of its runs, e.g. {seed_folder(run, seeds[0])}")
     for p in (cfg_path, state_path):
         if not os.path.isfile(p):
             raise LearnError(f"{p} not found: is {run} a `learn` output folder (and did it finish a chunk)?")
