@@ -240,6 +240,25 @@ def test_aim_lowers_each_dreamed_return_by_the_bearing_cost(algo):
         assert seen[1e-9]["length"] == horizon and seen[1e-9]["goal_rate"] == 0.0
 
 
+@pytest.mark.parametrize("algo", ["actor-critic", "cmaes"])
+def test_init_action_starts_the_actor_at_that_constant_action(algo):
+    """init_action: the first actor of the gradient learners and CMA-ES's first mean
+    act (nearly) that action from every state; without it they act state-dependently
+    around the midpoint."""
+    from dreamjax.learn import actor_critic, cmaes
+    from dreamjax.learn import policy as P
+    from dreamjax.rng import make_key
+
+    model, mparams, s0 = _untrained_model()
+    maker = actor_critic.make if algo == "actor-critic" else cmaes.make
+    acts = {}
+    for extra in ([], ["init_action=[5,18,-5]"]):
+        learner = maker(model, mparams, cfg("unused", algo, *extra))
+        acts[len(extra)] = np.asarray(P.deterministic(learner.policy(learner.init(make_key(3))), None, s0)[0])
+    np.testing.assert_allclose(acts[1], np.tile([5.0, 18.0, -5.0], (len(s0), 1)), atol=1.0)
+    assert np.abs(acts[0] - [5.0, 18.0, -5.0]).max() > 3.0
+
+
 def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
     with pytest.raises(ValueError, match="algo must be one of"):
         LearnConfig(algo="dqn")
@@ -258,6 +277,10 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
         with pytest.raises(run.LearnError, match="has no in-view output; train one with --set train.target_pos"):
             run.learn(str(tmp_path / name), cfg(tiny_run, "reinforce", f"{name}=1"), progress=False)
         assert not os.path.exists(tmp_path / name)
+    with pytest.raises(ValueError, match=r"init_action: d_v_cm=20 must lie strictly inside \(0, 20\)"):
+        cfg(tiny_run, "reinforce", "init_action=[0,20,0]")
+    with pytest.raises(ValueError, match="init_action must be 3 finite values"):
+        cfg(tiny_run, "cmaes", "init_action=[0,10]")
     with pytest.raises(ValueError, match="rl.batch must be >= 1"):
         cfg(tiny_run, "reinforce", "rl.batch=0")
     assert main(["learn", "--model", str(tmp_path / "nope"), "--algo", "reinforce", "--out", str(tmp_path / "x")]) == 2

@@ -64,5 +64,5 @@ def make(model, mparams, cfg: LearnConfig) -> Learner:
                                     cfg.task, **cfg.rewards).returns.mean()
         return jax.vmap(one)(nets)
 
-    base = es_learner(score, first["net"], c, lambda k: P.init_actor(k, shape, cfg.hidden)["net"])
+    base = es_learner(score, first["net"], c, lambda k: P.init_actor(k, shape, cfg.hidden, cfg.init_action)["net"])
     return Learner(base.init, base.update, lambda state: actor(base.policy(state)))

@@ -75,7 +75,10 @@ class LearnConfig:
     the same kind of model, counts a dreamed goal of those learners only where P puts
     the target in view within d m (``dream.rollout.agreed_goal``; beyond the paper);
     ``shaping`` w, approach, the potential-based shaping w [H(s_t+1) - H(s_t)] of
-    every dreamed step of those learners (``dream.rollout``; beyond the paper)."""
+    every dreamed step of those learners (``dream.rollout``; beyond the paper);
+    ``init_action`` (d_alpha, d_v, d_omega), the mean action the actor of REINFORCE,
+    actor-critic and CMA-ES starts from (``policy.init_actor``; empty: the bounds'
+    midpoint, (0, 10, 0); beyond the paper)."""
 
     model: str = ""
     algo: str = "actor-critic"
@@ -88,6 +91,7 @@ class LearnConfig:
     aim: float = 0.0
     reach: float = 0.0
     shaping: float = 0.0
+    init_action: tuple[float, ...] = ()
     rl: RLConfig = RLConfig()
     cmaes: CMAESConfig = CMAESConfig()
     mpc: MPCConfig = MPCConfig()
@@ -105,6 +109,8 @@ class LearnConfig:
             if v and name != "penalty" and self.task != "approach":
                 raise ValueError(f"{name}={v} is for the approach task (it reads its target or goal); the task is "
                                  f"{self.task!r}")
+        if self.init_action:
+            P.check_init_action(self.init_action)
         if not 0.0 <= self.mix <= 1.0:
             raise ValueError(f"mix must be in [0, 1], got {self.mix}")
         if self.cmaes.form not in ("auto", "sep", "full"):
@@ -167,7 +173,7 @@ def gradient_learner(model, mparams, cfg: LearnConfig, loss_fn, critic: bool) ->
 
     def init(key):
         ka, kc = jax.random.split(key)
-        params = {"actor": P.init_actor(ka, shape, cfg.hidden)}
+        params = {"actor": P.init_actor(ka, shape, cfg.hidden, cfg.init_action)}
         if critic:
             params["critic"] = P.init_critic(kc, shape, cfg.hidden)
         return {"params": params, "opt_state": opt.init(params)}

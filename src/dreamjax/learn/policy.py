@@ -24,6 +24,7 @@ from dreamjax.model.layers import Conv
 
 INIT_LOG_STD = float(np.log(0.5))
 LOG_2PI = float(np.log(2 * np.pi))
+INIT_HEAD_SCALE = 0.01
 
 
 class Net(nn.Module):
@@ -41,10 +42,32 @@ class Net(nn.Module):
         return Conv(self.out, 1, name="conv_1")(h).reshape(s.shape[0], self.out)
 
 
-def init_actor(key, state_shape, hidden: int = 32) -> dict:
-    """``{"net": ..., "log_std": (3,)}`` for states of ``state_shape``."""
+def init_actor(key, state_shape, hidden: int = 32, action=()) -> dict:
+    """``{"net": ..., "log_std": (3,)}`` for states of ``state_shape``. With ``action``
+    (3 physical values strictly inside the bounds) the actor starts as nearly that
+    constant policy: the output layer's bias is atanh(to_unit(action)) and its kernel
+    is scaled by ``INIT_HEAD_SCALE``, as policy heads commonly are (Andrychowicz et al.
+    2021). Without it the bias is 0 and the mean action of an average state is the
+    bounds' midpoint."""
     net = Net(3, hidden).init(key, jnp.zeros((1, *state_shape), jnp.float32))["params"]
+    if len(action):
+        last = "conv_1" if "conv_1" in net else "fc_1"
+        bias = jnp.arctanh(jnp.asarray(A.to_unit(check_init_action(action)), jnp.float32))
+        net = {**net, last: {"kernel": net[last]["kernel"] * INIT_HEAD_SCALE, "bias": bias}}
     return {"net": net, "log_std": jnp.full((3,), INIT_LOG_STD, jnp.float32)}
+
+
+def check_init_action(action) -> np.ndarray:
+    """``action`` as float (3,), or a ValueError: it must be 3 finite physical values
+    strictly inside the bounds (the squashed mean reaches a bound only at infinity)."""
+    a = np.asarray(action, np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"init_action must be 3 finite values {A.NAMES}, got {list(np.ravel(a))}")
+    inside = (a > A.LOW) & (a < A.HIGH)
+    if not inside.all():
+        c = int(np.argmin(inside))
+        raise ValueError(f"init_action: {A.NAMES[c]}={a[c]:g} must lie strictly inside ({A.LOW[c]:g}, {A.HIGH[c]:g})")
+    return a
 
 
 def init_critic(key, state_shape, hidden: int = 32) -> dict:
