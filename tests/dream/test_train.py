@@ -156,10 +156,16 @@ def test_an_ensemble_trains_every_member_and_resumes(tiny_recording, tmp_path, i
     """model.ensemble=3 with train.bootstrap: K transitions from different inits, each on
     its own resample, each fitted (its state loss falls), and the run resumes as any other."""
     cfg = tiny_cfg(tiny_recording, "train.epochs=2", "model.ensemble=3", "train.rollout_steps=2",
-                   "train.bootstrap=true", "model.transition_channels=[512,512,256]")  # fits in 2 epochs
-    whole = str(tmp_path / "whole")
-    train.train(whole, cfg, progress=False)
-    model, params, _ = train.load_run(whole)
+                   "train.bootstrap=true", "model.transition_channels=[128,128,64]")  # fits in 2 epochs
+    runs = {name: str(tmp_path / name) for name in ("whole", "part")}
+    train.train(runs["whole"], cfg, progress=False)
+    disarm = interrupt_after_first_checkpoint()
+    with pytest.raises(KeyboardInterrupt):
+        train.train(runs["part"], cfg, progress=False)
+    disarm()
+    train.train(runs["part"], cfg, resume=True, progress=False)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, *(train.load_run(r)[1] for r in runs.values()))
+    model, params, _ = train.load_run(runs["whole"])
     k = params["transition"]["conv_0"]["kernel"]
     assert k.shape[0] == 3 and not np.allclose(k[0], k[1])
     rec = train.data.load(tiny_recording)
@@ -168,18 +174,6 @@ def test_an_ensemble_trains_every_member_and_resumes(tiny_recording, tmp_path, i
     fresh = {**params, "transition": model.init(make_key(5))["transition"]}
     err = lambda p: jnp.sum((model.step_members(p, model.tile(s), a_t) - target) ** 2, axis=(2, 3, 4)).mean(1)
     assert np.all(err(params) < 0.7 * err(fresh))  # every member fitted, not just their mean
-    small = tiny_cfg(tiny_recording, "train.epochs=2", "model.ensemble=3", "train.rollout_steps=2",
-                     "train.bootstrap=true")  # resuming does not need the wide members
-    runs = {}
-    for name in ("whole", "part"):
-        runs[name] = str(tmp_path / f"small_{name}")
-        if name == "part":
-            disarm = interrupt_after_first_checkpoint()
-            with pytest.raises(KeyboardInterrupt):
-                train.train(runs[name], small, progress=False)
-            disarm()
-        train.train(runs[name], small, resume=name == "part", progress=False)
-    jax.tree_util.tree_map(np.testing.assert_array_equal, *(train.load_run(r)[1] for r in runs.values()))
 
 
 def test_bootstrap_counts_weigh_each_members_examples(tiny_recording):
