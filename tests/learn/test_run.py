@@ -259,6 +259,26 @@ def test_init_action_starts_the_actor_at_that_constant_action(algo):
     assert np.abs(acts[0] - [5.0, 18.0, -5.0]).max() > 3.0
 
 
+def test_rl_lam_reaches_the_actor_critic_update():
+    """rl.lam: the same dream (same key, same first actor and critic), another gradient
+    (Adam's first moment; its first step is the gradient's sign, which may agree)."""
+    from dreamjax.learn import actor_critic
+    from dreamjax.rng import make_key
+
+    model, mparams, s0 = _untrained_model()
+    last = sorted(mparams["reward"])[-1]  # H never fires: every dream runs all 5 steps
+    mparams = {**mparams, "reward": {**mparams["reward"], last: {
+        **mparams["reward"][last], "bias": mparams["reward"][last]["bias"] - 1e4}}}
+    out = {}
+    for lam in (0.0, 0.9):
+        learner = actor_critic.make(model, mparams, cfg("unused", "actor-critic", f"rl.lam={lam}"))
+        out[lam] = jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0)
+    (a, ma), (b, mb) = out[0.0], out[0.9]
+    assert ma["return"] == mb["return"] and ma["length"] == mb["length"] == 5
+    grad = lambda state: np.asarray(state["opt_state"][0].mu["actor"]["net"]["conv_1"]["bias"])
+    assert not np.allclose(grad(a), grad(b))
+
+
 def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
     with pytest.raises(ValueError, match="algo must be one of"):
         LearnConfig(algo="dqn")
@@ -279,6 +299,8 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
         assert not os.path.exists(tmp_path / name)
     with pytest.raises(ValueError, match=r"init_action: d_v_cm=20 must lie strictly inside \(0, 20\)"):
         cfg(tiny_run, "reinforce", "init_action=[0,20,0]")
+    with pytest.raises(ValueError, match=r"rl.lam must be in \[0, 1\], got 1.5"):
+        cfg(tiny_run, "actor-critic", "rl.lam=1.5")
     with pytest.raises(ValueError, match="init_action must be 3 finite values"):
         cfg(tiny_run, "cmaes", "init_action=[0,10]")
     with pytest.raises(ValueError, match="rl.batch must be >= 1"):

@@ -1,23 +1,29 @@
 """Actor-critic in the dream (paper Algorithm 1), batched over trajectories and steps.
 
-    y_t = r_t + gamma (1 - end_t) V(s_t+1),   A_t = y_t - V(s_t)
+    delta_t = r_t + gamma (1 - end_t) V(s_t+1) - V(s_t)
+    A_t = sum_k>=t (gamma lam)^(k-t) delta_k,   y_t = A_t + V(s_t)
     actor:  grad log pi(a_t | s_t) A_t        critic: minimise |V(s_t) - y_t|
 
 ``end_t`` is 1 where the goal detector ended the trajectory at step t; at the horizon
 the critic bootstraps (the dream is cut, not ended). y and A are held constant.
+``lam`` = 0 (``rl.lam``, the default) is Algorithm 1's one-step TD advantage; lam > 0
+is the generalised advantage estimate (GAE, Schulman et al. 2016; beyond the paper),
+trading the critic's bias for the sampled returns' variance.
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
 
 from dreamjax.dream import rollout as R
 from dreamjax.learn import policy as P
-from dreamjax.learn.common import LearnConfig, Learner, flat_steps, gradient_learner
+from dreamjax.learn.common import LearnConfig, Learner, flat_steps, gradient_learner, returns_to_go
 
 
-def loss(params, d, gamma: float):
+def loss(params, d, gamma: float, lam: float = 0.0):
     """Actor loss + critic loss, each averaged over the steps taken (mask)."""
     b, t = d.mask.shape
     m = d.mask
@@ -27,8 +33,9 @@ def loss(params, d, gamma: float):
     v = P.value(params["critic"], s).reshape(b, t)
     v_next = P.value(params["critic"], s_next).reshape(b, t)
     end = (d.goal[:, 1:] > R.GOAL_THRESHOLD).astype(jnp.float32)
-    y = jax.lax.stop_gradient(d.rewards + gamma * (1.0 - end) * v_next)
-    adv = jax.lax.stop_gradient((y - v) * m)
+    delta = (d.rewards + gamma * (1.0 - end) * v_next - v) * m
+    adv = jax.lax.stop_gradient(returns_to_go(delta, gamma * lam) * m)
+    y = jax.lax.stop_gradient(adv + v)
     logp = P.log_prob(params["actor"], s, u).reshape(b, t)
     actor_loss = -(logp * adv).sum() / n
     critic_loss = (jnp.abs(v - y) * m).sum() / n
@@ -36,4 +43,4 @@ def loss(params, d, gamma: float):
 
 
 def make(model, mparams, cfg: LearnConfig) -> Learner:
-    return gradient_learner(model, mparams, cfg, loss, critic=True)
+    return gradient_learner(model, mparams, cfg, functools.partial(loss, lam=cfg.rl.lam), critic=True)

@@ -26,13 +26,15 @@ ALGOS = ("reinforce", "actor-critic", "cmaes", "mpc", "constant")
 class RLConfig:
     """REINFORCE and actor-critic (Appendix B): ``batch`` dreamed trajectories of up to
     ``horizon`` steps per iteration, Adam ``lr``; ``chunk`` iterations per compiled
-    scan (a checkpoint after each)."""
+    scan (a checkpoint after each); ``lam``, actor-critic's GAE lambda (0: the paper's
+    one-step advantage; ``actor_critic``)."""
 
     iterations: int = 2000
     batch: int = 256
     horizon: int = 30
     lr: float = 0.01
     gamma: float = 0.99
+    lam: float = 0.0
     chunk: int = 50
 
 
@@ -109,6 +111,8 @@ class LearnConfig:
             if v and name != "penalty" and self.task != "approach":
                 raise ValueError(f"{name}={v} is for the approach task (it reads its target or goal); the task is "
                                  f"{self.task!r}")
+        if not 0.0 <= self.rl.lam <= 1.0:
+            raise ValueError(f"rl.lam must be in [0, 1], got {self.rl.lam}")
         if self.init_action:
             P.check_init_action(self.init_action)
         if not 0.0 <= self.mix <= 1.0:
