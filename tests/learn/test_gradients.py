@@ -63,22 +63,25 @@ def test_reinforce_gradient_matches_hand_computation():
     np.testing.assert_allclose(grads["actor"]["log_std"], want_log_std, rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("lam", [0.0, 0.5])
-def test_actor_critic_gradients_match_hand_computation(lam):
-    """lam 0: Algorithm 1's one-step advantage; lam 0.5: GAE, summed by hand."""
+@pytest.mark.parametrize("lam, bootstrap", [(0.0, True), (0.5, True), (0.5, False)])
+def test_actor_critic_gradients_match_hand_computation(lam, bootstrap):
+    """lam 0: Algorithm 1's one-step advantage; lam 0.5: GAE, summed by hand; without
+    bootstrap, trajectory 0 (cut by the horizon) ends at its last step instead."""
     d, p, gamma = dream(), params(), 0.9
     m, r = np.asarray(d.mask), np.asarray(d.rewards)
     flat = lambda x: x.reshape(B * T, *SHAPE)
     v = np.asarray(P.value(p["critic"], flat(d.states[:, :-1]))).reshape(B, T)
     v_next = np.asarray(P.value(p["critic"], flat(d.states[:, 1:]))).reshape(B, T)
     end = (np.asarray(d.goal)[:, 1:] > 0.5).astype(np.float32)
+    if not bootstrap:
+        end[0, T - 1] = 1.0
     delta = (r + gamma * (1 - end) * v_next - v) * m
     adv = np.array([[sum((gamma * lam) ** (k - t) * delta[b, k] for k in range(t, T)) for t in range(T)]
                     for b in range(B)]) * m
     y = adv + v
     diff, sigma = actor_terms(p, d)
     n = m.sum()
-    grads = jax.grad(lambda q: actor_critic.loss(q, d, gamma, lam)[0])(p)
+    grads = jax.grad(lambda q: actor_critic.loss(q, d, gamma, lam, bootstrap)[0])(p)
     np.testing.assert_allclose(grads["actor"]["net"]["conv_1"]["bias"],
                                -(adv[..., None] * diff / sigma**2).sum((0, 1)) / n, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(grads["critic"]["conv_1"]["bias"], [(np.sign(v - y) * m).sum() / n], rtol=1e-5)

@@ -265,19 +265,21 @@ def test_init_action_starts_the_actor_at_that_constant_action(algo):
     assert np.abs(acts[0] - [5.0, 18.0, -5.0]).max() > 3.0
 
 
-def test_rl_lam_reaches_the_actor_critic_update():
-    """rl.lam: the same dream (same key, same first actor and critic), another gradient
-    (Adam's first moment; its first step is the gradient's sign, which may agree)."""
+@pytest.mark.parametrize("field, value", [("rl.lam", 0.9), ("rl.bootstrap", "false")])
+def test_rl_fields_reach_the_actor_critic_update(field, value):
+    """rl.lam and rl.bootstrap: the same dream (same key, same first actor and critic),
+    another gradient (Adam's first moment; its first step is the gradient's sign, which
+    may agree)."""
     from dreamjax.learn import actor_critic
     from dreamjax.rng import make_key
 
     model, mparams, s0 = _untrained_model()
     mparams = _shift_goal_logit(mparams, -1e4)  # H never fires: every dream runs all 5 steps
-    out = {}
-    for lam in (0.0, 0.9):
-        learner = actor_critic.make(model, mparams, cfg("unused", "actor-critic", f"rl.lam={lam}"))
-        out[lam] = jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0)
-    (a, ma), (b, mb) = out[0.0], out[0.9]
+    out = []
+    for extra in ([], [f"{field}={value}"]):
+        learner = actor_critic.make(model, mparams, cfg("unused", "actor-critic", *extra))
+        out.append(jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0))
+    (a, ma), (b, mb) = out
     assert ma["return"] == mb["return"] and ma["length"] == mb["length"] == 5
     grad = lambda state: np.asarray(state["opt_state"][0].mu["actor"]["net"]["conv_1"]["bias"])
     assert not np.allclose(grad(a), grad(b))

@@ -4,8 +4,12 @@
     A_t = sum_k>=t (gamma lam)^(k-t) delta_k,   y_t = A_t + V(s_t)
     actor:  grad log pi(a_t | s_t) A_t        critic: minimise |V(s_t) - y_t|
 
-``end_t`` is 1 where the goal detector ended the trajectory at step t; at the horizon
-the critic bootstraps (the dream is cut, not ended). y and A are held constant.
+``end_t`` is 1 where the goal detector ended the trajectory at step t. At the horizon
+the critic bootstraps by default (the dream is cut, not ended); with
+``bootstrap=False`` (``rl.bootstrap``; beyond the paper) end_T-1 = 1 there too: the
+horizon is part of the task, as in the evaluations, and no target then rests on
+V(s_T), a value the dream may have drifted far from the recordings to reach
+(Pardo et al. 2018, time limits in RL). y and A are held constant.
 ``lam`` = 0 (``rl.lam``, the default) is Algorithm 1's one-step TD advantage; lam > 0
 is the generalised advantage estimate (GAE, Schulman et al. 2016; beyond the paper),
 trading the critic's bias for the sampled returns' variance.
@@ -23,7 +27,7 @@ from dreamjax.learn import policy as P
 from dreamjax.learn.common import LearnConfig, Learner, flat_steps, gradient_learner, returns_to_go
 
 
-def loss(params, d, gamma: float, lam: float = 0.0):
+def loss(params, d, gamma: float, lam: float = 0.0, bootstrap: bool = True):
     """Actor loss + critic loss, each averaged over the steps taken (mask)."""
     b, t = d.mask.shape
     m = d.mask
@@ -33,6 +37,8 @@ def loss(params, d, gamma: float, lam: float = 0.0):
     v = P.value(params["critic"], s).reshape(b, t)
     v_next = P.value(params["critic"], s_next).reshape(b, t)
     end = (d.goal[:, 1:] > R.GOAL_THRESHOLD).astype(jnp.float32)
+    if not bootstrap:
+        end = end.at[:, -1].set(1.0)
     delta = (d.rewards + gamma * (1.0 - end) * v_next - v) * m
     adv = jax.lax.stop_gradient(returns_to_go(delta, gamma * lam))  # 0 after the end: delta is masked
     y = jax.lax.stop_gradient(adv + v)
@@ -43,4 +49,4 @@ def loss(params, d, gamma: float, lam: float = 0.0):
 
 
 def make(model, mparams, cfg: LearnConfig) -> Learner:
-    return gradient_learner(model, mparams, cfg, functools.partial(loss, lam=cfg.rl.lam), critic=True)
+    return gradient_learner(model, mparams, cfg, functools.partial(loss, lam=cfg.rl.lam, bootstrap=cfg.rl.bootstrap), critic=True)

@@ -27,7 +27,9 @@ class RLConfig:
     """REINFORCE and actor-critic (Appendix B): ``batch`` dreamed trajectories of up to
     ``horizon`` steps per iteration, Adam ``lr``; ``chunk`` iterations per compiled
     scan (a checkpoint after each); ``lam``, actor-critic's GAE lambda (0: the paper's
-    one-step advantage; ``actor_critic``)."""
+    one-step advantage), and ``bootstrap``, whether its critic bootstraps V(s_T) where
+    the horizon cuts a dream (False: the cut is an end, as the evaluations' horizon
+    is; ``actor_critic``)."""
 
     iterations: int = 2000
     batch: int = 256
@@ -35,6 +37,7 @@ class RLConfig:
     lr: float = 0.01
     gamma: float = 0.99
     lam: float = 0.0
+    bootstrap: bool = True
     chunk: int = 50
 
 
