@@ -246,8 +246,12 @@ def cmd_evaluate(args):
         written.append(os.path.splitext(out_png)[0] + "_dreams.png")
         draw.save(written[-1], offline.dream_vs_real(model, mparams, rec, result, kept))
     extra = f", mean final gap {result['mean_distance_m']:.2f} m"
+    dreamed = ""
+    if "dream_goal_rate" in result:
+        dreamed = (f"; the dream's goal stopped {100 * result['dream_goal_rate']:.1f}% of the trials, "
+                   f"{100 * result['false_goal_rate']:.1f}% short of the target")
     print(f"{args.policy}: {args.mode} {cfg.task}: success {100 * result['success_rate']:.1f}% of "
-          f"{result['trials']} trials{extra}, {result['mean_steps']:.1f} steps on average")
+          f"{result['trials']} trials{extra}, {result['mean_steps']:.1f} steps on average{dreamed}")
     print("wrote " + ", ".join(written))
 
 

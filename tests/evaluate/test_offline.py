@@ -1,5 +1,6 @@
 import dataclasses
 import math
+import re
 
 import jax.numpy as jnp
 import numpy as np
@@ -65,15 +66,19 @@ def test_offline_evaluation_is_deterministic_and_judged_by_the_rules(constant, e
     img = offline.dream_vs_real(model, mparams, rec, a, kept, steps=4)
     assert img.ndim == 3 and img.shape[0] > 4 * 32  # three real rows and three dream rows
     assert a["trials"] == 8 and set(a) >= {"success_rate", "mean_distance_m", "per_trial"}
+    fired = np.array([r["dream_goal"] for r in a["per_trial"]])
+    assert a["dream_goal_rate"] == fired.mean()
+    assert a["false_goal_rate"] == np.mean(fired & ~np.array([r["success"] for r in a["per_trial"]]))
     for r in a["per_trial"]:
         assert r["success"] == (r["final_gap_m"] < 0.2)
+        assert r["dream_goal"] or r["steps"] == 30  # only the goal rule stops a trial early
         assert all(x == [0.0, 20.0, 0.0] for x in r["actions"])
         assert common.good_start(r["start_pose"], r["target_xy"], r["target_radius_m"])
     assert a["success_rate"] == np.mean([r["success"] for r in a["per_trial"]])
 
 
 def test_a_reach_policy_stops_offline_only_where_the_target_head_agrees(tiny_head_run, eval_recording, tmp_path,
-                                                                        monkeypatch):
+                                                                        monkeypatch, capsys):
     """With H firing and P saying "in view" on every state, the plain rule stops at
     once (no step), reach 1e9 too (every P distance is within it), reach 1e-9 never
     (all 5 steps); ``evaluate`` hands the policy's own reach to the offline trials."""
@@ -88,17 +93,22 @@ def test_a_reach_policy_stops_offline_only_where_the_target_head_agrees(tiny_hea
         **mparams["reward"][last], "bias": mparams["reward"][last]["bias"] + 1e4}},
         "target_head": {"fc": {**head, "bias": head["bias"].at[2].add(1e4)}}}
     rec = data.load(eval_recording)
-    steps = {}
+    steps, fired = {}, {}
     for reach in (0.0, 1e9, 1e-9):
         res, _ = offline.evaluate(model, fires, policy, pparams, rec, "approach", trials=4, horizon=5, reach=reach)
         steps[reach] = [r["steps"] for r in res["per_trial"]]
+        fired[reach] = [r["dream_goal"] for r in res["per_trial"]]
+        assert res["false_goal_rate"] == np.mean(fired[reach])  # a stop where it starts fails: no start is at the goal
     assert steps == {0.0: [0] * 4, 1e9: [0] * 4, 1e-9: [5] * 4}
+    assert fired == {0.0: [True] * 4, 1e9: [True] * 4, 1e-9: [False] * 4}
     seen = []
     real = offline.evaluate
     monkeypatch.setattr(offline, "evaluate", lambda *a, **k: seen.append(k["reach"]) or real(*a, **k))
     assert dreamjax_main(["evaluate", "--policy", out, "--mode", "offline", "--trials", "2", "--data",
                           eval_recording]) == 0
     assert seen == [0.7]
+    assert re.search(r"the dream's goal stopped \d+\.\d% of the trials, \d+\.\d% short of the target",
+                     capsys.readouterr().out)
 
 
 def test_offline_needs_poses(constant, eval_recording):

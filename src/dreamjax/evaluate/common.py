@@ -56,14 +56,21 @@ def judge(task: str, final_gap: float, min_gap: float) -> bool:
 
 def summarize(task: str, mode: str, records: list) -> dict:
     """The JSON result: ``success_rate``, ``mean_distance_m``, ``trials`` and the
-    per-trial records."""
+    per-trial records; where the records carry ``dream_goal`` (offline approach) also
+    ``dream_goal_rate``, how often the dream's goal rule stopped a trial, and
+    ``false_goal_rate``, how often it stopped one that then failed: the share of the
+    policy's dreamed successes that the world does not confirm."""
     ok = [r["success"] for r in records]
     dist = [r["final_gap_m"] for r in records]
-    return {"task": task, "mode": mode, "trials": len(records),
-            "success_rate": float(np.mean(ok)) if ok else 0.0,
-            "mean_distance_m": float(np.mean(dist)) if dist else float("nan"),
-            "mean_steps": float(np.mean([r["steps"] for r in records])) if records else 0.0,
-            "per_trial": records}
+    out = {"task": task, "mode": mode, "trials": len(records),
+           "success_rate": float(np.mean(ok)) if ok else 0.0,
+           "mean_distance_m": float(np.mean(dist)) if dist else float("nan"),
+           "mean_steps": float(np.mean([r["steps"] for r in records])) if records else 0.0}
+    if records and "dream_goal" in records[0]:
+        fired = np.array([r["dream_goal"] for r in records])
+        out["dream_goal_rate"] = float(fired.mean())
+        out["false_goal_rate"] = float((fired & ~np.array(ok)).mean())
+    return {**out, "per_trial": records}
 
 
 def trajectory_picture(result: dict, layout: dict, title: str, max_trials: int = 24) -> np.ndarray:

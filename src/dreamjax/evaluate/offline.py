@@ -68,7 +68,9 @@ def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, tr
              horizon: int = common.HORIZON, chunk: int = 100, keep: int = 6, reach: float = 0.0):
     """Run ``trials`` offline trials from frames of ``rec`` drawn with ``seed``. Returns
     (result, the dreamed states (keep, T+1, *state) and H (keep, T+1) of the first
-    ``keep`` trials, for :func:`dream_vs_real`). ``reach`` d > 0: the robot stops where
+    ``keep`` trials, for :func:`dream_vs_real`). Approach trials also record
+    ``dream_goal``, whether the dream's goal rule stopped them (``common.summarize``
+    turns it into the dream's own success rate and its false goals). ``reach`` d > 0: the robot stops where
     H fires and the target head P agrees, the goal rule of a policy learned with
     ``reach`` (``dream.rollout.agreed_goal``)."""
     R.check_task(task)
@@ -93,11 +95,14 @@ def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, tr
         part = idx[c : c + chunk]
         images = rec.images[np.pad(part, (0, chunk - len(part)), mode="edge")]  # one compiled shape
         a, m, g, states = dream(pparams, jax.random.fold_in(make_key(seed), c), jnp.asarray(images))
-        a, m = np.asarray(a)[: len(part)], np.asarray(m)[: len(part)]
+        a, m, g_np = np.asarray(a)[: len(part)], np.asarray(m)[: len(part)], np.asarray(g)[: len(part)]
+        fired = (g_np[:, 0] > R.GOAL_THRESHOLD) | ((g_np[:, 1:] > R.GOAL_THRESHOLD) & (m > 0)).any(axis=1)
         if kept is None:
             kept = {"states": np.asarray(states[:keep]), "goal": np.asarray(g[:keep])}
         for j, f in enumerate(part):
             r = dead_reckon(task, rec.poses[f], a[j], m[j], rec.target_xy[f], radii[rec.target_id[f]])
+            if task == "approach":
+                r["dream_goal"] = bool(fired[j])
             records.append({"trial": c + j, "frame": int(f), "episode": int(rec.frame_episode[f]),
                             "target_id": int(rec.target_id[f]), **r})
     return common.summarize(task, "offline", records), kept
