@@ -68,11 +68,11 @@ def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, tr
              horizon: int = common.HORIZON, chunk: int = 100, keep: int = 6, reach: float = 0.0):
     """Run ``trials`` offline trials from frames of ``rec`` drawn with ``seed``. Returns
     (result, the dreamed states (keep, T+1, *state) and H (keep, T+1) of the first
-    ``keep`` trials, for :func:`dream_vs_real`). Approach trials also record
-    ``dream_goal``, whether the dream's goal rule stopped them (``common.summarize``
-    turns it into the dream's own success rate and its false goals). ``reach`` d > 0: the robot stops where
+    ``keep`` trials, for :func:`dream_vs_real`). ``reach`` d > 0: the robot stops where
     H fires and the target head P agrees, the goal rule of a policy learned with
-    ``reach`` (``dream.rollout.agreed_goal``)."""
+    ``reach`` (``dream.rollout.agreed_goal``). Approach trials also record
+    ``dream_goal``, whether that rule stopped them (``common.summarize`` turns it into
+    the dream's goal rate and its false goals)."""
     R.check_task(task)
     frames = start_frames(rec)
     rng = np.random.default_rng(seed)

@@ -49,4 +49,5 @@ def loss(params, d, gamma: float, lam: float = 0.0, bootstrap: bool = True):
 
 
 def make(model, mparams, cfg: LearnConfig) -> Learner:
-    return gradient_learner(model, mparams, cfg, functools.partial(loss, lam=cfg.rl.lam, bootstrap=cfg.rl.bootstrap), critic=True)
+    step_loss = functools.partial(loss, lam=cfg.rl.lam, bootstrap=cfg.rl.bootstrap)
+    return gradient_learner(model, mparams, cfg, step_loss, critic=True)
