@@ -72,6 +72,20 @@ def eval_recording(tmp_path_factory):
     return root
 
 
+def shift_goal_logit(mparams, shift: float):
+    """``mparams`` with the goal detector H's last bias moved by ``shift``: +1e4 fires it
+    everywhere, -1e4 nowhere."""
+    last = sorted(mparams["reward"])[-1]
+    layer = mparams["reward"][last]
+    return {**mparams, "reward": {**mparams["reward"], last: {**layer, "bias": layer["bias"] + shift}}}
+
+
+def fire_in_view(mparams):
+    """``mparams`` whose H fires and whose target head P says "in view" on every state."""
+    head = mparams["target_head"]["fc"]
+    return {**shift_goal_logit(mparams, 1e4), "target_head": {"fc": {**head, "bias": head["bias"].at[2].add(1e4)}}}
+
+
 TINY_MODEL = ["model.state_channels=8", "model.encoder_channels=[4,8,8]", "model.decoder_channels=[8,8,4,3]",
               "model.transition_channels=[32,32,16]", "train.batch=4", "train.val_fraction=0.34"]
 

@@ -13,6 +13,8 @@ from dreamjax.evaluate import common, offline
 from dreamjax.learn import run
 from dreamjax.world import office
 
+from tests.conftest import fire_in_view, shift_goal_logit
+
 R_ROBOT = office.ROBOT_RADIUS
 
 
@@ -87,11 +89,7 @@ def test_a_reach_policy_stops_offline_only_where_the_target_head_agrees(tiny_hea
     out = str(tmp_path / "const")
     run.learn(out, run.LearnConfig(model=tiny_head_run, algo="constant", reach=0.7), progress=False)
     _, model, mparams, policy, pparams = run.load_policy(out)
-    last = sorted(mparams["reward"])[-1]
-    head = mparams["target_head"]["fc"]
-    fires = {**mparams, "reward": {**mparams["reward"], last: {
-        **mparams["reward"][last], "bias": mparams["reward"][last]["bias"] + 1e4}},
-        "target_head": {"fc": {**head, "bias": head["bias"].at[2].add(1e4)}}}
+    fires = fire_in_view(mparams)
     rec = data.load(eval_recording)
     steps, fired = {}, {}
     for reach in (0.0, 1e9, 1e-9):
@@ -207,10 +205,8 @@ def test_plan_check_applies_h_to_the_real_views(constant, eval_recording):
     gives 1 or 0 for both plans; a recording from elsewhere has no views to render."""
     _, model, mparams, _, _ = constant
     rec = data.load(eval_recording)
-    last = sorted(mparams["reward"])[-1]
     for bias, rate in ((1e4, 1.0), (-1e4, 0.0)):
-        forced = {**mparams, "reward": {**mparams["reward"], last: {
-            **mparams["reward"][last], "bias": mparams["reward"][last]["bias"] + bias}}}
+        forced = shift_goal_logit(mparams, bias)
         out = offline.plan_check(model, forced, rec, **SHORT)
         assert out["constant"]["real_view_goal_rate"] == rate and out["oracle"]["real_view_goal_rate"] == rate
         assert out["still"]["dream_goal_rate"] == rate

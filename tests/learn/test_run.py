@@ -11,6 +11,8 @@ from dreamjax.__main__ import main
 from dreamjax.learn import run
 from dreamjax.learn.common import LearnConfig
 
+from tests.conftest import fire_in_view, shift_goal_logit
+
 SMALL = ["rl.iterations=4", "rl.chunk=2", "rl.batch=8", "rl.horizon=5", "hidden=4",
          "cmaes.population=4", "cmaes.generations=2", "cmaes.trajectories=4", "cmaes.horizon=4"]
 
@@ -166,14 +168,6 @@ def _untrained_model(*extra):
     return model, model.init(make_key(0)), jax.random.normal(make_key(1), (8, *model.cfg.state_shape()))
 
 
-def _shift_goal_logit(mparams, shift: float):
-    """``mparams`` with the goal detector H's last bias moved by ``shift``: +1e4 fires it
-    everywhere, -1e4 nowhere."""
-    last = sorted(mparams["reward"])[-1]
-    layer = mparams["reward"][last]
-    return {**mparams, "reward": {**mparams["reward"], last: {**layer, "bias": layer["bias"] + shift}}}
-
-
 @pytest.mark.parametrize("algo", ["reinforce", "cmaes"])
 def test_the_penalty_lowers_each_dreamed_return_by_lambda_times_the_spread(algo):
     """penalty lambda with an ensemble: the same dream, each return lower by lambda
@@ -232,9 +226,7 @@ def test_aim_lowers_each_dreamed_return_by_the_bearing_cost(algo):
     if algo == "actor-critic":
         assert out[5.0]["length"] == out[0.0]["length"] and out[5.0]["goal_rate"] == out[0.0]["goal_rate"]
     # reach: a goal needs P's agreement; the largest reach counts H's goals alone, none counts none
-    head = mparams["target_head"]["fc"]
-    fires = {**_shift_goal_logit(mparams, 1e4),  # H fires and P says "in view" everywhere
-             "target_head": {"fc": {**head, "bias": head["bias"].at[2].add(1e4)}}}
+    fires = fire_in_view(mparams)
     horizon = 5 if algo == "actor-critic" else 4  # SMALL's rl.horizon and cmaes.horizon
     seen = {}
     for d in (1e9, 1e-9):
@@ -274,7 +266,7 @@ def test_rl_fields_reach_the_actor_critic_update(field, value):
     from dreamjax.rng import make_key
 
     model, mparams, s0 = _untrained_model()
-    mparams = _shift_goal_logit(mparams, -1e4)  # H never fires: every dream runs all 5 steps
+    mparams = shift_goal_logit(mparams, -1e4)  # H never fires: every dream runs all 5 steps
     out = []
     for extra in ([], [f"{field}={value}"]):
         learner = actor_critic.make(model, mparams, cfg("unused", "actor-critic", *extra))

@@ -95,10 +95,11 @@ def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, tr
         part = idx[c : c + chunk]
         images = rec.images[np.pad(part, (0, chunk - len(part)), mode="edge")]  # one compiled shape
         a, m, g, states = dream(pparams, jax.random.fold_in(make_key(seed), c), jnp.asarray(images))
-        a, m, g_np = np.asarray(a)[: len(part)], np.asarray(m)[: len(part)], np.asarray(g)[: len(part)]
-        fired = (g_np[:, 0] > R.GOAL_THRESHOLD) | ((g_np[:, 1:] > R.GOAL_THRESHOLD) & (m > 0)).any(axis=1)
+        g = np.asarray(g)
         if kept is None:
-            kept = {"states": np.asarray(states[:keep]), "goal": np.asarray(g[:keep])}
+            kept = {"states": np.asarray(states[:keep]), "goal": g[:keep]}
+        a, m, g = np.asarray(a)[: len(part)], np.asarray(m)[: len(part)], g[: len(part)]
+        fired = (g[:, 0] > R.GOAL_THRESHOLD) | ((g[:, 1:] > R.GOAL_THRESHOLD) & (m > 0)).any(axis=1)
         for j, f in enumerate(part):
             r = dead_reckon(task, rec.poses[f], a[j], m[j], rec.target_xy[f], radii[rec.target_id[f]])
             if task == "approach":
