@@ -277,6 +277,38 @@ def test_rl_fields_reach_the_actor_critic_update(field, value):
     assert not np.allclose(grad(a), grad(b))
 
 
+def test_view_starts_draw_the_real_starts_where_the_target_head_sees_the_target(tiny_head_run, tmp_path,
+                                                                              monkeypatch):
+    """view_starts: the bank keeps exactly the frames whose in-view logit is > 0, in
+    their order; none in view is a clear error, before a learn run writes anything;
+    a learn run with some in view learns."""
+    from dreamjax.dream import train
+
+    model, mparams, mcfg = train.load_run(tiny_head_run)
+    every = run.real_bank(model, mparams, mcfg, tiny_head_run)
+    logits = np.asarray(model.target_view_logit(mparams, every))
+    head = mparams["target_head"]["fc"]
+
+    def seen_by(shift):
+        return {**mparams, "target_head": {"fc": {**head, "bias": head["bias"].at[2].add(shift)}}}
+
+    half = seen_by(-float(np.median(logits)) + 1e-4)  # a bias that leaves about half the frames in view
+    kept = run.real_bank(model, half, mcfg, tiny_head_run, batch=3, in_view=True)
+    assert 0 < len(kept) < len(every)
+    np.testing.assert_allclose(kept, every[logits - np.median(logits) + 1e-4 > 0], atol=1e-5)
+    assert len(run.real_bank(model, seen_by(1e4), mcfg, tiny_head_run, in_view=True)) == len(every)
+    with pytest.raises(run.LearnError, match="puts the target in view in none of the"):
+        run.real_bank(model, seen_by(-1e4), mcfg, tiny_head_run, in_view=True)
+    learn_cfg = cfg(tiny_head_run, "reinforce", "starts=real", "view_starts=true")
+    monkeypatch.setattr(train, "load_run", lambda _: (model, seen_by(-1e4), mcfg))
+    with pytest.raises(run.LearnError, match="puts the target in view in none of the"):
+        run.learn(str(tmp_path / "none"), learn_cfg, progress=False)
+    assert not os.path.exists(tmp_path / "none")
+    monkeypatch.setattr(train, "load_run", lambda _: (model, half, mcfg))
+    last = run.learn(str(tmp_path / "half"), learn_cfg, progress=False)
+    assert np.isfinite(last["return"])
+
+
 def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
     with pytest.raises(ValueError, match="algo must be one of"):
         LearnConfig(algo="dqn")
@@ -295,6 +327,11 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
         with pytest.raises(run.LearnError, match="has no in-view output; train one with --set train.target_pos"):
             run.learn(str(tmp_path / name), cfg(tiny_run, "reinforce", f"{name}=1"), progress=False)
         assert not os.path.exists(tmp_path / name)
+    with pytest.raises(ValueError, match="view_starts=true picks the real starts"):
+        cfg(tiny_run, "reinforce", "starts=random", "view_starts=true")
+    with pytest.raises(run.LearnError, match="view_starts=True read where the target is"):
+        run.learn(str(tmp_path / "vs"), cfg(tiny_run, "reinforce", "view_starts=true"), progress=False)
+    assert not os.path.exists(tmp_path / "vs")
     with pytest.raises(ValueError, match=r"init_action: d_v_cm=20 must lie strictly inside \(0, 20\)"):
         cfg(tiny_run, "reinforce", "init_action=[0,20,0]")
     with pytest.raises(ValueError, match=r"rl.lam must be in \[0, 1\], got 1.5"):

@@ -83,7 +83,10 @@ class LearnConfig:
     every dreamed step of those learners (``dream.rollout``; beyond the paper);
     ``init_action`` (d_alpha, d_v, d_omega), the mean action the actor of REINFORCE,
     actor-critic and CMA-ES starts from (``policy.init_actor``; empty: the bounds'
-    midpoint, (0, 10, 0); beyond the paper)."""
+    midpoint, (0, 10, 0); beyond the paper); ``view_starts``, with a model whose target
+    head P tells whether the target is in view, draws the real starts only from the
+    recorded frames where P puts the target in view, as the approach trials start
+    (``learn.run.real_bank``; beyond the paper)."""
 
     model: str = ""
     algo: str = "actor-critic"
@@ -97,6 +100,7 @@ class LearnConfig:
     reach: float = 0.0
     shaping: float = 0.0
     init_action: tuple[float, ...] = ()
+    view_starts: bool = False
     rl: RLConfig = RLConfig()
     cmaes: CMAESConfig = CMAESConfig()
     mpc: MPCConfig = MPCConfig()
@@ -114,6 +118,8 @@ class LearnConfig:
             if v and name != "penalty" and self.task != "approach":
                 raise ValueError(f"{name}={v} is for the approach task (it reads its target or goal); the task is "
                                  f"{self.task!r}")
+        if self.view_starts and self.starts == "random":
+            raise ValueError("view_starts=true picks the real starts; it needs starts real or combined, got 'random'")
         if not 0.0 <= self.rl.lam <= 1.0:
             raise ValueError(f"rl.lam must be in [0, 1], got {self.rl.lam}")
         if self.init_action:

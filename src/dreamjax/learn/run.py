@@ -50,13 +50,23 @@ def constant_forward(_, key, s):
     return a, jnp.zeros_like(a)
 
 
-def real_bank(model, mparams, mcfg, model_run: str, batch: int = 256) -> np.ndarray:
-    """Enc(I) (mean) of every frame of the model's training episodes (N, *state)."""
+def real_bank(model, mparams, mcfg, model_run: str, batch: int = 256, in_view: bool = False) -> np.ndarray:
+    """Enc(I) (mean) of every frame of the model's training episodes (N, *state); with
+    ``in_view`` (``view_starts``) only of the frames where the target head P puts the
+    target in view (its in-view logit > 0)."""
     rec = train.model_inputs(data.load(mcfg.data), mcfg.model)
     episodes = train.read_json(os.path.join(model_run, "config.json")).get("train_episodes")
     if episodes:
         rec = rec.subset(episodes)
-    return R.encode_frames(model, mparams, rec.images, batch)
+    bank = R.encode_frames(model, mparams, rec.images, batch)
+    if not in_view:
+        return bank
+    seen = np.concatenate([np.asarray(model.target_view_logit(mparams, jnp.asarray(bank[i:i + batch]))) > 0.0
+                           for i in range(0, len(bank), batch)])
+    if not seen.any():
+        raise LearnError(f"view_starts=true: the target head of {model_run} puts the target in view in none of "
+                         f"the {len(bank)} recorded frames of {mcfg.data}")
+    return bank[seen]
 
 
 def model_path(run: str) -> str:
@@ -167,8 +177,9 @@ def load_model(cfg: LearnConfig):
     if cfg.penalty and mcfg.model.ensemble < 2:
         raise LearnError(f"penalty={cfg.penalty} weighs the disagreement of a transition ensemble, but {cfg.model} "
                          f"has model.ensemble={mcfg.model.ensemble}; train one with --set model.ensemble=5")
-    if (cfg.aim or cfg.reach) and not mcfg.model.target_view:
-        raise LearnError(f"aim={cfg.aim} and reach={cfg.reach} read where the target is and whether it is in view "
+    if (cfg.aim or cfg.reach or cfg.view_starts) and not mcfg.model.target_view:
+        raise LearnError(f"aim={cfg.aim}, reach={cfg.reach} and view_starts={cfg.view_starts} read where the "
+                         "target is and whether it is in view "
                          f"from the target head P, but {cfg.model} has no in-view output; train one with --set "
                          "train.target_pos_weight=3000 train.target_view_weight=100")
     return model, mparams, mcfg
@@ -181,16 +192,17 @@ def _learn(folders: list, cfgs: list, resume: bool, progress: bool, loaded=None)
     state.json are written, then old checkpoints are pruned."""
     cfg = cfgs[0]
     model, mparams, mcfg = loaded or load_model(cfg)
+    learns = cfg.algo in MAKERS
+    bank = jnp.asarray(real_bank(model, mparams, mcfg, cfg.model, in_view=cfg.view_starts)) \
+        if learns and cfg.starts != "random" else jnp.zeros((1, *mcfg.model.state_shape()))
     for out, c in zip(folders, cfgs):
         _prepare(out, c, mcfg, resume)
-    if cfg.algo not in MAKERS:
+    if not learns:
         for out in folders:
             data.write_json(os.path.join(out, "state.json"), {"updates": 0, "checkpoint": None})
         return [{} for _ in folders]
 
     learner = MAKERS[cfg.algo](model, mparams, cfg)
-    shape = mcfg.model.state_shape()
-    bank = jnp.asarray(real_bank(model, mparams, mcfg, cfg.model)) if cfg.starts != "random" else jnp.zeros((1, *shape))
     keys = jnp.stack([make_key(c.seed) for c in cfgs])
     state = jax.jit(lambda ks: jax.lax.map(lambda k: learner.init(jax.random.fold_in(k, INIT_STREAM)), ks))(keys)
     done, histories = 0, [[] for _ in folders]
