@@ -36,9 +36,10 @@ def test_readme_flow_import_then_show(tmp_path, capsys):
 def test_collect_and_show_a_small_office(tmp_path, capsys):
     out = str(tmp_path / "office")
     assert main(["collect", "--out", out, "--episodes", "2", "--steps", "4", "--image-size", "32",
-                 "--workers", "1", "--quiet"]) == 0
+                 "--near-fraction", "0.5", "--far-fraction", "0.5", "--far-gap", "1,2.5", "--workers", "1", "--quiet"]) == 0
     printed = capsys.readouterr().out
     assert "frames/s" in printed and "goal frames" in printed
+    assert json.load(open(os.path.join(out, "manifest.json")))["settings"]["far_gap"] == [1.0, 2.5]
     png = str(tmp_path / "office.png")
     assert main(["show", out, "--out", png, "--episodes", "2", "--frames", "5"]) == 0
     assert cv2.imread(png).shape[1] > 500
@@ -49,6 +50,12 @@ def test_bad_input_is_an_error_message_not_a_traceback(tmp_path, capsys):
     assert "error: " in capsys.readouterr().err
     assert main(["collect", "--out", str(tmp_path / "o"), "--targets", "nosuchthing", "--quiet"]) == 2
     assert "unknown target 'nosuchthing'" in capsys.readouterr().err
+    assert main(["collect", "--out", str(tmp_path / "o"), "--far-gap", "2,1", "--quiet"]) == 2
+    assert "far_gap must be two distances 0 <= lo < hi in metres, got [2.0, 1.0]" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["collect", "--out", str(tmp_path / "o"), "--far-gap", "3m"])
+    assert "give two distances in metres as LO,HI, got '3m'" in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "o")
 
 
 def test_evaluate_model_and_dream_on_a_trained_run(tiny_run, tmp_path, capsys):

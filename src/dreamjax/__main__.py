@@ -21,12 +21,22 @@ def _targets(text: str) -> tuple[str, ...]:
     return names
 
 
+def _gap(text: str) -> tuple[float, float]:
+    """'LO,HI' in metres."""
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"give two distances in metres as LO,HI, got {text!r}") from None
+    return lo, hi
+
+
 def cmd_collect(args):
     from dreamjax.world import collect
 
     given = dict(episodes=args.episodes, steps=args.steps, seed=args.seed, image_size=args.image_size,
                  targets=args.targets, obstacle=args.obstacle or None, actuation_noise=args.actuation_noise,
-                 near_fraction=args.near_fraction, far_fraction=args.far_fraction, smooth=args.smooth,
+                 near_fraction=args.near_fraction, far_fraction=args.far_fraction, far_gap=args.far_gap,
+                 smooth=args.smooth,
                  straight_fraction=args.straight_fraction, straight_run=args.straight_run,
                  segmentation=args.segmentation or None)
     cfg = collect.CollectConfig(**{k: v for k, v in given.items() if v is not None})
@@ -316,7 +326,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--near-fraction", type=float,
                    help="fraction of episodes that start near the target, for goal examples (default 0.8)")
     p.add_argument("--far-fraction", type=float,
-                   help="fraction of episodes that start 0.5-3 m from the target, facing it (default 0)")
+                   help="fraction of episodes that start --far-gap from the target, facing it (default 0)")
+    p.add_argument("--far-gap", type=_gap,
+                   help="LO,HI: the far starts' gap between robot and target edges in metres (default 0.5,3)")
     p.add_argument("--smooth", type=float, help="correlation of successive random actions in [0, 1) (default 0)")
     p.add_argument("--straight-fraction", type=float,
                    help="share of steps in runs of near-straight driving, in [0, 1) (default 0: uniform actions)")

@@ -91,11 +91,13 @@ def test_manifest_from_before_a_setting_existed_still_resumes(tiny_recording, tm
     shutil.copytree(tiny_recording, root)
     path = os.path.join(root, data.MANIFEST)
     m = json.load(open(path))
-    del m["settings"]["straight_fraction"]
+    del m["settings"]["straight_fraction"], m["settings"]["far_gap"]
     json.dump(m, open(path, "w"))
-    collect.collect(root, TINY, workers=1, progress=False)  # the default 0 is what it was recorded with
+    collect.collect(root, TINY, workers=1, progress=False)  # the defaults are what it was recorded with
     with pytest.raises(data.RecordingError, match="straight_fraction: 0.0 on disk vs 0.5 now"):
         collect.collect(root, dataclasses.replace(TINY, straight_fraction=0.5), workers=1, progress=False)
+    with pytest.raises(data.RecordingError, match=r"far_gap: \[0.5, 3.0\] on disk vs \[1.0, 2.0\] now"):
+        collect.collect(root, dataclasses.replace(TINY, far_gap=(1.0, 2.0)), workers=1, progress=False)
 
 
 def test_random_actions_uniform_within_bounds_and_smooth_option():
@@ -138,3 +140,12 @@ def test_start_fractions_are_checked_and_far_starts_are_recorded():
     from dreamjax.world import office
     gap = office.goal_gap(ep["poses"][0], ep["target_xy"], w.target_radius)
     assert office.FAR_GAP[0] <= gap <= office.FAR_GAP[1] + 0.011
+    for lo, hi in ((3.0, 3.5), (0.6, 0.7)):  # --far-gap: the far starts' range
+        far = dataclasses.replace(cfg, far_gap=(lo, hi))
+        with collect._make_world(far) as w:
+            gaps = [office.goal_gap((ep := collect.record_episode(w, far, i))["poses"][0], ep["target_xy"],
+                                    w.target_radius) for i in range(3)]
+        assert all(lo <= g <= hi + 0.011 for g in gaps), gaps
+    for bad in ((2.0, 1.0), (-1.0, 1.0), (1.0,)):
+        with pytest.raises(ValueError, match="far_gap must be two distances"):
+            collect.CollectConfig(far_gap=bad)

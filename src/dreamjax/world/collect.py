@@ -10,8 +10,8 @@ Random walks rarely reach a target, yet the goal detector needs positive frames,
 a fraction ``near_fraction`` of episodes starts within a metre of the target,
 roughly facing it (the manifest reports the resulting goal fraction). Random turns
 also lose sight of a distant target within a step or two, so a further fraction
-``far_fraction`` starts 0.5-3 m from the target, facing it: the frames from which a
-state must learn where a far target lies. And uniform random actions almost never
+``far_fraction`` starts ``far_gap`` (0.5-3 m by default) from the target, facing it:
+the frames from which a state must learn where a far target lies. And uniform random actions almost never
 drive straight for several steps, which is what approaching a seen target takes, so
 with ``straight_fraction`` > 0 a two-state Markov chain switches the actions into
 runs of near-straight driving (mean run ``straight_run`` steps; see
@@ -54,7 +54,8 @@ class CollectConfig:
     obstacle: bool = False
     actuation_noise: float = 0.0
     near_fraction: float = 0.8
-    far_fraction: float = 0.0  # episodes that start 0.5-3 m from the target, facing it
+    far_fraction: float = 0.0  # episodes that start far_gap from the target, facing it
+    far_gap: tuple[float, float] = office.FAR_GAP  # m, (lo, hi) of the far starts' edge gap
     smooth: float = 0.0  # AR(1) correlation of successive random actions, in [0, 1)
     straight_fraction: float = 0.0  # share of the steps spent in straight driving runs, in [0, 1)
     straight_run: float = STRAIGHT_RUN  # mean length of a straight run in steps, >= 1
@@ -73,11 +74,14 @@ class CollectConfig:
                 and self.near_fraction + self.far_fraction <= 1.0):
             raise ValueError(f"near_fraction and far_fraction must be in [0, 1] with a sum of at most 1, "
                              f"got {self.near_fraction} and {self.far_fraction}")
+        if len(self.far_gap) != 2 or not 0.0 <= self.far_gap[0] < self.far_gap[1]:
+            raise ValueError(f"far_gap must be two distances 0 <= lo < hi in metres, got {list(self.far_gap)}")
 
     def content_settings(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("episodes")
         d["targets"] = list(self.targets)
+        d["far_gap"] = list(self.far_gap)
         return d
 
 
@@ -124,7 +128,7 @@ def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int) ->
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, index]))
     u = rng.uniform()
     gap = (office.NEAR_GAP if u < cfg.near_fraction
-           else office.FAR_GAP if u < cfg.near_fraction + cfg.far_fraction else None)
+           else tuple(cfg.far_gap) if u < cfg.near_fraction + cfg.far_fraction else None)
     obs = world.reset(rng, gap=gap)
     acts = random_actions(rng, cfg.steps, cfg.smooth, cfg.straight_fraction, cfg.straight_run)
     images, poses, goal, classes = [obs.image], [obs.pose], [obs.goal], [obs.classes]
@@ -205,8 +209,8 @@ def collect(root: str, cfg: CollectConfig, workers: int | None = None, progress:
     """Record ``cfg.episodes`` episodes into ``root``, keeping valid episodes already
     there (resume). Returns the final manifest."""
     _check_resumable(root, cfg)
+    world = _make_world(cfg)  # before the folder: an unknown target leaves nothing behind
     os.makedirs(root, exist_ok=True)
-    world = _make_world(cfg)
     size = (cfg.image_size, cfg.image_size)
     todo = []
     for i in range(cfg.episodes):
