@@ -11,12 +11,12 @@ a fraction ``near_fraction`` of episodes starts within a metre of the target,
 roughly facing it (the manifest reports the resulting goal fraction). Random turns
 also lose sight of a distant target within a step or two, so a further fraction
 ``far_fraction`` starts ``far_gap`` (0.5-3 m by default) from the target, facing it:
-the frames from which a state must learn where a far target lies. And uniform random actions almost never
-drive straight for several steps, which is what approaching a seen target takes, so
-with ``straight_fraction`` > 0 a two-state Markov chain switches the actions into
-runs of near-straight driving (mean run ``straight_run`` steps; see
-:func:`random_actions`): a dream can only keep a target in view while driving at it
-if its transition was trained on such runs.
+the frames from which a state must learn where a far target lies. And uniform random
+actions almost never drive straight for several steps, which is what approaching a
+seen target takes, so with ``straight_fraction`` > 0 a two-state Markov chain
+switches the actions into runs of near-straight driving (mean run ``straight_run``
+steps; see :func:`random_actions`): a dream can only keep a target in view while
+driving at it if its transition was trained on such runs.
 """
 
 from __future__ import annotations
