@@ -80,10 +80,16 @@ def shift_goal_logit(mparams, shift: float):
     return {**mparams, "reward": {**mparams["reward"], last: {**layer, "bias": layer["bias"] + shift}}}
 
 
+def shift_view_logit(mparams, shift: float):
+    """``mparams`` with the target head P's in-view bias moved by ``shift``: +1e4 says
+    "in view" everywhere, -1e4 nowhere."""
+    head = mparams["target_head"]["fc"]
+    return {**mparams, "target_head": {"fc": {**head, "bias": head["bias"].at[2].add(shift)}}}
+
+
 def fire_in_view(mparams):
     """``mparams`` whose H fires and whose target head P says "in view" on every state."""
-    head = mparams["target_head"]["fc"]
-    return {**shift_goal_logit(mparams, 1e4), "target_head": {"fc": {**head, "bias": head["bias"].at[2].add(1e4)}}}
+    return shift_view_logit(shift_goal_logit(mparams, 1e4), 1e4)
 
 
 TINY_MODEL = ["model.state_channels=8", "model.encoder_channels=[4,8,8]", "model.decoder_channels=[8,8,4,3]",

@@ -36,7 +36,8 @@ def test_readme_flow_import_then_show(tmp_path, capsys):
 def test_collect_and_show_a_small_office(tmp_path, capsys):
     out = str(tmp_path / "office")
     assert main(["collect", "--out", out, "--episodes", "2", "--steps", "4", "--image-size", "32",
-                 "--near-fraction", "0.5", "--far-fraction", "0.5", "--far-gap", "1,2.5", "--workers", "1", "--quiet"]) == 0
+                 "--near-fraction", "0.5", "--far-fraction", "0.5", "--far-gap", "1,2.5", "--workers", "1",
+                 "--quiet"]) == 0
     printed = capsys.readouterr().out
     assert "frames/s" in printed and "goal frames" in printed
     assert json.load(open(os.path.join(out, "manifest.json")))["settings"]["far_gap"] == [1.0, 2.5]

@@ -11,7 +11,7 @@ from dreamjax.__main__ import main
 from dreamjax.learn import run
 from dreamjax.learn.common import LearnConfig
 
-from tests.conftest import fire_in_view, shift_goal_logit
+from tests.conftest import fire_in_view, shift_goal_logit, shift_view_logit
 
 SMALL = ["rl.iterations=4", "rl.chunk=2", "rl.batch=8", "rl.horizon=5", "hidden=4",
          "cmaes.population=4", "cmaes.generations=2", "cmaes.trajectories=4", "cmaes.horizon=4"]
@@ -287,20 +287,16 @@ def test_view_starts_draw_the_real_starts_where_the_target_head_sees_the_target(
     model, mparams, mcfg = train.load_run(tiny_head_run)
     every = run.real_bank(model, mparams, mcfg, tiny_head_run)
     logits = np.asarray(model.target_view_logit(mparams, every))
-    head = mparams["target_head"]["fc"]
 
-    def seen_by(shift):
-        return {**mparams, "target_head": {"fc": {**head, "bias": head["bias"].at[2].add(shift)}}}
-
-    half = seen_by(-float(np.median(logits)) + 1e-4)  # a bias that leaves about half the frames in view
+    half = shift_view_logit(mparams, -float(np.median(logits)) + 1e-4)  # about half the frames in view
     kept = run.real_bank(model, half, mcfg, tiny_head_run, batch=3, in_view=True)
     assert 0 < len(kept) < len(every)
     np.testing.assert_allclose(kept, every[logits - np.median(logits) + 1e-4 > 0], atol=1e-5)
-    assert len(run.real_bank(model, seen_by(1e4), mcfg, tiny_head_run, in_view=True)) == len(every)
+    assert len(run.real_bank(model, shift_view_logit(mparams, 1e4), mcfg, tiny_head_run, in_view=True)) == len(every)
     with pytest.raises(run.LearnError, match="puts the target in view in none of the"):
-        run.real_bank(model, seen_by(-1e4), mcfg, tiny_head_run, in_view=True)
+        run.real_bank(model, shift_view_logit(mparams, -1e4), mcfg, tiny_head_run, in_view=True)
     learn_cfg = cfg(tiny_head_run, "reinforce", "starts=real", "view_starts=true")
-    monkeypatch.setattr(train, "load_run", lambda _: (model, seen_by(-1e4), mcfg))
+    monkeypatch.setattr(train, "load_run", lambda _: (model, shift_view_logit(mparams, -1e4), mcfg))
     with pytest.raises(run.LearnError, match="puts the target in view in none of the"):
         run.learn(str(tmp_path / "none"), learn_cfg, progress=False)
     assert not os.path.exists(tmp_path / "none")

@@ -61,8 +61,7 @@ def real_bank(model, mparams, mcfg, model_run: str, batch: int = 256, in_view: b
     bank = R.encode_frames(model, mparams, rec.images, batch)
     if not in_view:
         return bank
-    seen = np.concatenate([np.asarray(model.target_view_logit(mparams, jnp.asarray(bank[i:i + batch]))) > 0.0
-                           for i in range(0, len(bank), batch)])
+    seen = np.asarray(model.target_view_logit(mparams, jnp.asarray(bank))) > 0.0  # a dense head: one call
     if not seen.any():
         raise LearnError(f"view_starts=true: the target head of {model_run} puts the target in view in none of "
                          f"the {len(bank)} recorded frames of {mcfg.data}")

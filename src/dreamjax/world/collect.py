@@ -128,7 +128,7 @@ def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int) ->
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, index]))
     u = rng.uniform()
     gap = (office.NEAR_GAP if u < cfg.near_fraction
-           else tuple(cfg.far_gap) if u < cfg.near_fraction + cfg.far_fraction else None)
+           else cfg.far_gap if u < cfg.near_fraction + cfg.far_fraction else None)
     obs = world.reset(rng, gap=gap)
     acts = random_actions(rng, cfg.steps, cfg.smooth, cfg.straight_fraction, cfg.straight_run)
     images, poses, goal, classes = [obs.image], [obs.pose], [obs.goal], [obs.classes]
