@@ -219,9 +219,9 @@ def cmd_evaluate(args):
     mrun = run.model_path(args.policy)
     mcfg = model.cfg
     if args.mode == "offline":
-        if args.targets or args.obstacle or args.export or args.precision != "float32":
-            raise ValueError("--targets, --obstacle, --export and --precision are for --mode online; offline "
-                             "dreams on the recording's frames")
+        if args.targets or args.obstacle or args.export or args.precision != "float32" or args.dream_replay:
+            raise ValueError("--targets, --obstacle, --export, --precision and --dream-replay are for --mode online; "
+                             "offline dreams on the recording's frames")
         model_cfg = train.load_run_config(mrun)[0]
         root = args.data or model_cfg.data
         rec = train.model_inputs(data.load(root), mcfg)
@@ -234,12 +234,15 @@ def cmd_evaluate(args):
         from dreamjax.world import office
 
         targets = args.targets or office.SEEN_TARGETS
+        if args.export and args.dream_replay:
+            raise ValueError("--dream-replay dreams with the JAX model; leave out --export")
+        replay = online.dream_replay(model, mparams, policy, pparams, cfg.task) if args.dream_replay else None
         if args.export:
             decide = online.export_decider(args.export, args.precision)
         else:
             decide = online.jax_decider(model, mparams, policy, pparams, args.seed, args.precision, cfg.reach)
         result = online.evaluate(decide, cfg.task, args.trials, args.seed, targets, args.obstacle, mcfg.image_size,
-                                 occupancy=mcfg.variant == "occupancy", progress=not args.quiet)
+                                 occupancy=mcfg.variant == "occupancy", progress=not args.quiet, replay=replay)
         result.update({"targets": list(targets), "obstacle": args.obstacle, "through_export": args.export,
                        "precision": args.precision})
         tag = {office.SEEN_TARGETS: "seen", office.UNSEEN_TARGETS: "unseen"}.get(tuple(targets), "custom")
@@ -261,6 +264,11 @@ def cmd_evaluate(args):
                    f"{100 * result['false_goal_rate']:.1f}% short of the target")
     print(f"{args.policy}: {args.mode} {cfg.task}: success {100 * result['success_rate']:.1f}% of "
           f"{result['trials']} trials{extra}, {result['mean_steps']:.1f} steps on average{dreamed}")
+    if "dream_action_gap" in result:
+        da, dv, dw = result["dream_action_gap"]
+        print(f"in the dream along the same paths the state is {100 * result['dream_state_gap']:.0f}% of its norm "
+              f"from the real frames' encodings, and the policy's actions differ by {da:.1f} deg, {dv:.1f} cm, "
+              f"{dw:.1f} deg per step on average")
     print("wrote " + ", ".join(written))
 
 
@@ -418,6 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--precision", choices=["float32", "float64"], default="float32",
                    help="online: compute the policy in float32 (as trained) or float64 (to compare the JAX and "
                         "export loops trial for trial; float32 loops part ways through round-off)")
+    p.add_argument("--dream-replay", action="store_true",
+                   help="online: also act in the dream along each trial's path (open loop from its first frame "
+                        "under its actions) and report how differently the policy acts there")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="result file (default: <policy>/eval_<mode>_<task>_<tag>.json)")
     p.add_argument("--plot", help="top-down trajectory picture (default: beside the JSON, .png)")

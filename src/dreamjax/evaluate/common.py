@@ -59,7 +59,12 @@ def summarize(task: str, mode: str, records: list) -> dict:
     per-trial records; where the records carry ``dream_goal`` (offline approach) also
     ``dream_goal_rate``, how often the dream's goal rule stopped a trial, and
     ``false_goal_rate``, how often it stopped one that then failed: the share of the
-    policy's dreamed successes that the world does not confirm."""
+    policy's dreamed successes that the world does not confirm. Where they carry
+    ``dream_actions`` (online with ``replay``) also ``dream_action_gap``, the mean
+    |a_t - a'_t| per action component between the actions taken on real frames and
+    those the policy takes in the dream along the same path, and ``dream_state_gap``,
+    the mean ||s'_t - Enc(I_t)|| / ||Enc(I_t)||, both over the steps t >= 1 (step 0
+    acts on Enc(I_0) in both)."""
     ok = [r["success"] for r in records]
     dist = [r["final_gap_m"] for r in records]
     out = {"task": task, "mode": mode, "trials": len(records),
@@ -70,6 +75,12 @@ def summarize(task: str, mode: str, records: list) -> dict:
         fired = np.array([r["dream_goal"] for r in records])
         out["dream_goal_rate"] = float(fired.mean())
         out["false_goal_rate"] = float((fired & ~np.array(ok)).mean())
+    replayed = [r for r in records if "dream_actions" in r]
+    if replayed:
+        later = lambda key: np.concatenate([np.reshape(r[key], (len(r[key]), -1))[1:] for r in replayed])
+        gap, state = np.abs(later("actions") - later("dream_actions")), later("dream_state_gap")
+        out["dream_action_gap"] = gap.mean(axis=0).tolist() if len(gap) else [float("nan")] * 3
+        out["dream_state_gap"] = float(state.mean()) if len(state) else float("nan")
     return {**out, "per_trial": records}
 
 

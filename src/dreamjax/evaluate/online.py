@@ -12,6 +12,11 @@ robot as in recording. Success rules: ``evaluate/common.py``.
 (action (3,), goal probability)``. :func:`jax_decider` builds it from the Flax model;
 the exported numpy module provides the same call (:func:`export_decider`).
 
+``replay`` (:func:`dream_replay`, beyond the paper) asks, after each trial, what the
+policy would have done in the dream along the same path: the dream rolled open loop
+from Enc(I_0) under the trial's own actions. A policy can only be trusted online where
+it acts alike on dreamed states and on encodings of real frames.
+
 ``precision``: both deciders compute in float32 by default, as trained and exported.
 The loop is chaotic: a 1e-6 difference in an action moves an edge across a pixel a few
 steps later, so two float32 implementations that sum in different orders (XLA's and
@@ -80,6 +85,35 @@ def export_decider(weights: str, precision: str = "float32"):
     return lambda i, image: policy.act(image, rgb=True)
 
 
+def dream_replay(model, mparams, policy, pparams, task: str, horizon: int = common.HORIZON):
+    """``replay(frames uint8 (T+1, S, S, 3), actions (T, 3)) -> dict`` for one online
+    trial of T <= ``horizon`` steps: the dream s'_0 = Enc(I_0), s'_t+1 = f(s'_t, a_t)
+    under the actions taken; ``dream_actions`` (T, 3), the policy's (forced) actions on
+    s'_0..s'_T-1, and ``dream_state_gap`` (T+1,), ||s'_t - Enc(I_t)|| / ||Enc(I_t)||
+    (0 at t = 0). One compiled program: trials are padded to ``horizon`` steps."""
+
+    @jax.jit
+    def both(images, actions):
+        s = model.state(mparams, images)
+        d = R.open_loop(model, mparams, s[:1], actions[None])[0]
+        a, _ = policy(pparams, make_key(0), d[:-1])
+        flat = lambda x: x.reshape(x.shape[0], -1)
+        return a, jnp.linalg.norm(flat(d - s), axis=1) / jnp.linalg.norm(flat(s), axis=1)
+
+    def replay(frames, actions):
+        t = len(actions)
+        if not 0 < t <= horizon or len(frames) != t + 1:
+            raise ValueError(f"replay needs 1-{horizon} actions and one frame more, got {t} and {len(frames)}")
+        pad = horizon - t
+        frames = np.concatenate([frames, np.repeat(frames[-1:], pad, axis=0)])
+        actions = np.concatenate([np.asarray(actions, np.float32), np.zeros((pad, 3), np.float32)])
+        a, gap = both(frames, actions)
+        return {"dream_actions": common.forced(task, np.asarray(a[:t], np.float64)).round(3).tolist(),
+                "dream_state_gap": np.asarray(gap[: t + 1], np.float64).round(4).tolist()}
+
+    return replay
+
+
 def start(world: office.OfficeWorld, rng: np.random.Generator):
     """Reset until the start is good (target in view, not at the goal)."""
     for _ in range(MAX_RESETS):
@@ -95,8 +129,9 @@ def frame(obs, occupancy: bool) -> np.ndarray:
 
 def evaluate(decide, task: str, trials: int = 100, seed: int = 0, targets=office.SEEN_TARGETS,
              obstacle: bool = False, image_size: int = 64, occupancy: bool = False,
-             horizon: int = common.HORIZON, progress: bool = True) -> dict:
-    """Run ``trials`` closed-loop trials; trial i resets with SeedSequence([seed, i])."""
+             horizon: int = common.HORIZON, progress: bool = True, replay=None) -> dict:
+    """Run ``trials`` closed-loop trials; trial i resets with SeedSequence([seed, i]).
+    ``replay`` (:func:`dream_replay`) adds its keys to every trial that took a step."""
     R.check_task(task)
     records = []
     with office.OfficeWorld(image_size=image_size, targets=targets, obstacle=obstacle,
@@ -105,8 +140,11 @@ def evaluate(decide, task: str, trials: int = 100, seed: int = 0, targets=office
             obs = start(world, np.random.default_rng(np.random.SeedSequence([seed, i])))
             txy, rad = world.target_xy.copy(), world.target_radius
             poses, actions, min_gap, stopped = [world.pose.copy()], [], np.inf, False
+            frames = []  # kept for replay: the frames the policy saw, and the last one
             for t in range(horizon):
-                a, g = decide(i * horizon + t, frame(obs, occupancy))
+                image = frame(obs, occupancy)
+                frames += [image] if replay else []
+                a, g = decide(i * horizon + t, image)
                 if task == "approach" and g > R.GOAL_THRESHOLD:
                     stopped = True
                     break
@@ -123,4 +161,7 @@ def evaluate(decide, task: str, trials: int = 100, seed: int = 0, targets=office
                             "actions": np.asarray(actions).round(3).tolist(),
                             "poses": np.asarray(poses).round(4).tolist(), "final_gap_m": final,
                             "min_gap_m": float(min_gap), "success": bool(common.judge(task, final, min_gap))})
+            if replay and actions:
+                frames += [] if stopped else [frame(obs, occupancy)]
+                records[-1].update(replay(np.stack(frames), np.asarray(actions)))
     return common.summarize(task, "online", records)
