@@ -74,6 +74,34 @@ def test_evaluate_model_and_dream_on_a_trained_run(tiny_run, tmp_path, capsys):
     assert img.shape[0] > 4 * 32 and img.shape[1] > 5 * 64
 
 
+def test_evaluate_model_smoothness_moves_from_the_same_pose(tiny_run, tmp_path, capsys):
+    import jax.numpy as jnp
+    import numpy as np
+
+    from dreamjax.dream import metrics, train
+    from dreamjax.evaluate import online
+    from dreamjax.world import office
+
+    out = str(tmp_path / "m.json")
+    assert main(["evaluate-model", "--model", tiny_run, "--smoothness", "2", "--json", out]) == 0
+    assert "D1 of f" in capsys.readouterr().out
+    ps = json.load(open(out))["pose_sensitivity"]
+    assert list(ps) == [n for n, _ in metrics.POSE_MOVES]
+    assert ps["still"] == {"state_change_l1": 0.0, "D1": None}  # the same pose renders the same frame
+    assert all(ps[n]["state_change_l1"] > 0 and ps[n]["D1"] > 0 for n in list(ps)[1:])
+    model, params, _ = train.load_run(tiny_run)
+    one = metrics.pose_sensitivity(model, params, starts=1, seed=3)["turn 5 deg"]
+    with office.OfficeWorld(image_size=model.cfg.image_size) as world:
+        before = online.start(world, np.random.default_rng(np.random.SeedSequence([3, 0])))
+        after = world.step(np.array([5.0, 0.0, 0.0]))
+    s0, s1 = model.state(params, before.image[None]), model.state(params, after.image[None])
+    f = model.step(params, s0, jnp.asarray([[5.0, 0.0, 0.0]]))
+    assert one["state_change_l1"] == pytest.approx(float(jnp.abs(s1 - s0).sum()), rel=1e-5)
+    assert one["D1"] == pytest.approx(float(jnp.abs(f - s1).sum() / jnp.abs(s1 - s0).sum()), rel=1e-4)
+    assert main(["evaluate-model", "--model", tiny_run, "--smoothness", "-1"]) == 2
+    assert "--smoothness takes a number" in capsys.readouterr().err
+
+
 def test_evaluate_model_compares_the_dreamed_plans(tiny_run, eval_recording, tmp_path, capsys):
     out = str(tmp_path / "m.json")
     png = str(tmp_path / "turns.png")

@@ -85,6 +85,8 @@ def cmd_evaluate_model(args):
     from dreamjax import data
     from dreamjax.dream import metrics, train
 
+    if args.smoothness < 0:
+        raise ValueError(f"--smoothness takes a number of start poses >= 0, got {args.smoothness}")
     if args.plans_picture and not args.plans:
         raise ValueError("--plans-picture draws the --plans check: give --plans DATA too")
     model, params, cfg = train.load_run(args.model)
@@ -98,6 +100,12 @@ def cmd_evaluate_model(args):
         v = m[k]
         print(f"{k:>15}: {'n/a' if v is None else f'{v:.4f}'}")
     print(f"{'':>15}  ({m['pairs']} pairs, {m['goal_frames']} goal frames, {which} of {root})")
+    if args.smoothness:
+        m["pose_sensitivity"] = metrics.pose_sensitivity(model, params, args.smoothness, args.seed)
+        for name, r in m["pose_sensitivity"].items():
+            d1 = "n/a" if r["D1"] is None else f"{r['D1']:.2f}"
+            print(f"{name:>15}: the state moves {r['state_change_l1']:7.1f} (L1), D1 of f {d1}")
+        print(f"{'':>15}  ({args.smoothness} starts in the office, every move from the same pose)")
     if args.plans:
         from dreamjax.errors import StageError
         from dreamjax.evaluate import offline
@@ -383,6 +391,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plans", metavar="DATA", help="also dream the constant-forward and the oracle "
                    "turn-then-drive approach plans from this recording's starts (poses needed, e.g. "
                    "data/office_eval) and compare their dreamed returns")
+    p.add_argument("--smoothness", type=int, default=0, metavar="STARTS",
+                   help="also make small moves (1-20 cm, 1-20 degrees) from STARTS poses in the PyBullet office and "
+                        "print how far each moves the state and how well f predicts it")
     p.add_argument("--plans-picture", metavar="PNG", help="with --plans: draw, for the starts whose target lies "
                    "furthest aside, the dream of turning toward the target and of turning away, each above the "
                    "real views along the plan")

@@ -7,6 +7,8 @@ with s = Enc(I) = mu. D1 is taken as a ratio of means: the per-pair ratio explod
 on pairs where the robot barely moved (a contact, tiny rotations), and the mean of
 such ratios says more about those few pairs than about the model. Plus the reconstruction error (per-pixel MSE in [0, 1] units)
 and the goal detector's precision and recall on the held-out frames (H(s) > 0.5).
+:func:`pose_sensitivity` (``evaluate-model --smoothness``) measures, in the office,
+how far small moves carry the state and how well f predicts each.
 """
 
 from __future__ import annotations
@@ -80,3 +82,37 @@ def held_out(rec: data.Recording, cfg, run_config: dict) -> tuple[data.Recording
     if os.path.abspath(rec.root) == os.path.abspath(cfg.data) and run_config.get("val_episodes"):
         return rec.subset(run_config["val_episodes"]), "the run's validation episodes"
     return rec, "all episodes"
+
+
+POSE_MOVES = (("still", (0.0, 0.0, 0.0)), ("drive 1 cm", (0.0, 1.0, 0.0)), ("drive 5 cm", (0.0, 5.0, 0.0)),
+              ("drive 20 cm", (0.0, 20.0, 0.0)), ("turn 1 deg", (1.0, 0.0, 0.0)),
+              ("turn 5 deg", (5.0, 0.0, 0.0)), ("turn 20 deg", (20.0, 0.0, 0.0)))
+
+
+def pose_sensitivity(model: DreamingModel, params, starts: int = 20, seed: int = 0, targets=None) -> dict:
+    """How far small moves carry the state, in the PyBullet office (beyond the paper).
+    From each of ``starts`` start poses (``evaluate.online.start``, seeded per start)
+    every move of ``POSE_MOVES`` is made from the same pose; per move the mean
+    ||Enc(I') - Enc(I)||_1 (``state_change_l1``) and D1 of that one step, the ratio of
+    mean ||f(Enc(I), a) - Enc(I')||_1 to it. A state smooth in the pose changes little
+    for a one-degree turn (about one pixel at 64 x 64) and a transition that predicts it
+    has D1 well below 1."""
+    from dreamjax.evaluate import online
+    from dreamjax.world import office
+
+    occupancy = model.cfg.variant == "occupancy"
+    enc = jax.jit(lambda x: model.state(params, x))
+    step = jax.jit(lambda s, a: model.step(params, s, a))
+    change, err = {n: [] for n, _ in POSE_MOVES}, {n: [] for n, _ in POSE_MOVES}
+    with office.OfficeWorld(image_size=model.cfg.image_size, targets=targets or office.SEEN_TARGETS,
+                            segmentation=occupancy) as world:
+        for i in range(starts):
+            for name, a in POSE_MOVES:
+                before = online.start(world, np.random.default_rng(np.random.SeedSequence([seed, i])))
+                after = world.step(np.asarray(a))
+                s0, s1 = (enc(online.frame(o, occupancy)[None]) for o in (before, after))
+                change[name].append(float(_l1(s1, s0)[0]))
+                err[name].append(float(_l1(step(s0, jnp.asarray([a], jnp.float32)), s1)[0]))
+    return {n: {"state_change_l1": float(np.mean(change[n])),
+                "D1": float(np.sum(err[n]) / np.sum(change[n])) if np.sum(change[n]) > 0 else None}
+            for n, _ in POSE_MOVES}
