@@ -89,7 +89,7 @@ POSE_MOVES = (("still", (0.0, 0.0, 0.0)), ("drive 1 cm", (0.0, 1.0, 0.0)), ("dri
               ("turn 5 deg", (5.0, 0.0, 0.0)), ("turn 20 deg", (20.0, 0.0, 0.0)))
 
 
-def pose_sensitivity(model: DreamingModel, params, starts: int = 20, seed: int = 0, targets=None) -> dict:
+def pose_sensitivity(model: DreamingModel, params, starts: int = 20, seed: int = 0) -> dict:
     """How far small moves carry the state, in the PyBullet office (beyond the paper).
     From each of ``starts`` start poses (``evaluate.online.start``, seeded per start)
     every move of ``POSE_MOVES`` is made from the same pose; per move the mean
@@ -101,18 +101,16 @@ def pose_sensitivity(model: DreamingModel, params, starts: int = 20, seed: int =
     from dreamjax.world import office
 
     occupancy = model.cfg.variant == "occupancy"
-    enc = jax.jit(lambda x: model.state(params, x))
-    step = jax.jit(lambda s, a: model.step(params, s, a))
-    change, err = {n: [] for n, _ in POSE_MOVES}, {n: [] for n, _ in POSE_MOVES}
-    with office.OfficeWorld(image_size=model.cfg.image_size, targets=targets or office.SEEN_TARGETS,
-                            segmentation=occupancy) as world:
+    before, after = [], []
+    with office.OfficeWorld(image_size=model.cfg.image_size, segmentation=occupancy) as world:
         for i in range(starts):
-            for name, a in POSE_MOVES:
-                before = online.start(world, np.random.default_rng(np.random.SeedSequence([seed, i])))
-                after = world.step(np.asarray(a))
-                s0, s1 = (enc(online.frame(o, occupancy)[None]) for o in (before, after))
-                change[name].append(float(_l1(s1, s0)[0]))
-                err[name].append(float(_l1(step(s0, jnp.asarray([a], jnp.float32)), s1)[0]))
-    return {n: {"state_change_l1": float(np.mean(change[n])),
-                "D1": float(np.sum(err[n]) / np.sum(change[n])) if np.sum(change[n]) > 0 else None}
-            for n, _ in POSE_MOVES}
+            for _, a in POSE_MOVES:  # the start is reset for every move: the world has no pose setter
+                start = online.start(world, np.random.default_rng(np.random.SeedSequence([seed, i])))
+                before.append(online.frame(start, occupancy))
+                after.append(online.frame(world.step(np.asarray(a)), occupancy))
+    s0, s1 = model.state(params, np.stack(before)), model.state(params, np.stack(after))
+    moves = jnp.tile(jnp.asarray([a for _, a in POSE_MOVES], jnp.float32), (starts, 1))
+    change = np.asarray(_l1(s1, s0)).reshape(starts, -1).sum(axis=0)
+    err = np.asarray(_l1(model.step(params, s0, moves), s1)).reshape(starts, -1).sum(axis=0)
+    return {n: {"state_change_l1": float(c / starts), "D1": float(e / c) if c > 0 else None}
+            for (n, _), c, e in zip(POSE_MOVES, change, err)}

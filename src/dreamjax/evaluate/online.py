@@ -143,7 +143,8 @@ def evaluate(decide, task: str, trials: int = 100, seed: int = 0, targets=office
             frames = []  # kept for replay: the frames the policy saw, and the last one
             for t in range(horizon):
                 image = frame(obs, occupancy)
-                frames += [image] if replay else []
+                if replay:
+                    frames.append(image)
                 a, g = decide(i * horizon + t, image)
                 if task == "approach" and g > R.GOAL_THRESHOLD:
                     stopped = True
@@ -162,6 +163,7 @@ def evaluate(decide, task: str, trials: int = 100, seed: int = 0, targets=office
                             "poses": np.asarray(poses).round(4).tolist(), "final_gap_m": final,
                             "min_gap_m": float(min_gap), "success": bool(common.judge(task, final, min_gap))})
             if replay and actions:
-                frames += [] if stopped else [frame(obs, occupancy)]
+                if not stopped:  # the frame after the last step, which the policy did not see
+                    frames.append(frame(obs, occupancy))
                 records[-1].update(replay(np.stack(frames), np.asarray(actions)))
     return common.summarize(task, "online", records)
