@@ -35,6 +35,9 @@ def networks(cfg: ModelConfig, reach: float = 0.0) -> dict:
                          f"frame); exportable: {EXPORTABLE}")
     enc = [{"name": f"conv_{i}", "op": "conv", "stride": s, "act": "relu"}
            for i, (_, s, _) in enumerate(encoder_plan(cfg))]
+    for layer in enc:
+        if cfg.anti_alias and layer["stride"] == 2:
+            layer["blur"] = True
     op = "dense" if cfg.vector_state else "conv"
     if cfg.variant != "standard_reward":
         enc.append({"name": "mu", "op": op, "stride": 1, "act": None})

@@ -217,3 +217,20 @@ def test_a_pose_input_transition_sees_only_the_pose_change(variant):
     assert not np.allclose(jax.jit(raw.step)(p, s, still)[1], jax.jit(raw.step)(p, s, still)[0], atol=1e-3)
     with pytest.raises(ValueError, match="model.action_input"):
         ModelConfig(action_input="velocity")
+
+
+def test_anti_alias_keeps_the_parameters_and_smooths_a_one_pixel_shift():
+    small = dict(state_channels=16, encoder_channels=(8, 16, 16, 32), decoder_channels=(16, 8, 8, 8, 3),
+                 transition_channels=SMALL_F)
+    plain, blurred = DreamingModel(ModelConfig(**small)), DreamingModel(ModelConfig(anti_alias=True, **small))
+    params = plain.init(make_key(5))
+    assert param_shapes(blurred.init(make_key(5))) == param_shapes(params)
+    # a fine random texture and the same texture one pixel to the right
+    img = jax.random.randint(make_key(6), (4, 64, 65, 3), 0, 256).astype(jnp.uint8)
+    a, b = img[:, :, :64], img[:, :, 1:]
+
+    def change(model):
+        mu = jax.jit(lambda x: model.encode(params, x)[0])(jnp.concatenate([a, b]))
+        return float(jnp.abs(mu[:4] - mu[4:]).mean() / jnp.abs(mu).mean())
+
+    assert change(blurred) < 0.7 * change(plain)

@@ -65,3 +65,16 @@ def test_dense_same_matrix_by_hand():
     assert float(m[0, 3]) == pytest.approx(float(w[0, 0, 0, 0]))
     assert float(m[3, 0]) == pytest.approx(float(w[2, 2, 0, 0]))
     assert float(m[1, 1]) == pytest.approx(float(w[1, 1, 0, 0]))
+
+
+def test_blur3_is_the_binomial_filter_with_reflected_edges():
+    x = rand((2, 7, 5, 3), 4)
+    taps = jnp.array([1.0, 2.0, 1.0]) / 4
+    kernel = jnp.tile((taps[:, None] * taps[None, :])[:, :, None, None], (1, 1, 1, 3))  # depthwise
+    padded = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="reflect")
+    ref = jax.lax.conv_general_dilated(padded, kernel, (1, 1), "VALID", dimension_numbers=L.DN,
+                                       feature_group_count=3)
+    np.testing.assert_allclose(L.blur3(x), ref, atol=1e-6)
+    np.testing.assert_allclose(L.blur3(jnp.full((1, 4, 4, 2), 0.7)), 0.7, atol=1e-6)  # keeps a constant
+    impulse = jnp.zeros((1, 5, 5, 1)).at[0, 2, 2, 0].set(1.0)
+    np.testing.assert_allclose(L.blur3(impulse)[0, 1:4, 1:4, 0], np.outer([1, 2, 1], [1, 2, 1]) / 16, atol=1e-7)

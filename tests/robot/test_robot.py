@@ -1,4 +1,5 @@
 import csv
+import dataclasses
 import json
 import os
 import shutil
@@ -49,7 +50,7 @@ def copy_export(npz, folder):
 def test_json_describes_the_export(exported):
     _, npz = exported
     meta = json.load(open(npz[:-4] + ".json"))
-    assert meta["schema_version"] == 2 and meta["input"]["size"] == 32
+    assert meta["schema_version"] == 3 and meta["input"]["size"] == 32
     assert meta["reach_m"] == 0.0 and "target" not in meta["networks"]
     assert meta["actions"]["names"] == ["d_alpha_deg", "d_v_cm", "d_omega_deg"]
     assert meta["arrays"]["policy/conv_0/kernel"] == [2, 2, 8, 8]
@@ -289,3 +290,25 @@ def test_precision_is_checked(exported):
         online.export_decider(exported[1], precision="float16")
     with pytest.raises(ValueError, match="dtype"):
         Policy.load(exported[1], dtype=np.int32)
+
+
+def test_an_anti_aliased_encoder_runs_the_same_on_the_robot():
+    from dreamjax import export
+    from dreamjax.model.dreaming import DreamingModel, ModelConfig
+    from dreamjax.rng import make_key
+    from dreamjax.robot import policy as robot
+
+    cfg = ModelConfig(image_size=32, state_channels=8, encoder_channels=(4, 8, 8), decoder_channels=(8, 8, 4, 3),
+                      transition_channels=(16, 16, 8), anti_alias=True)
+    model = DreamingModel(cfg)
+    mparams = model.init(make_key(0))
+    nets = export.networks(cfg)
+    assert [layer.get("blur", False) for layer in nets["encoder"]] == [True, True, True, False]
+    plain = export.networks(dataclasses.replace(cfg, anti_alias=False))
+    assert robot.fingerprint(nets, {}) != robot.fingerprint(plain, {})  # an old reader's weights cannot pass
+    arrays = export.flat_arrays(mparams, P.init_actor(make_key(1), cfg.state_shape(), hidden=4))
+    images = np.random.default_rng(2).integers(0, 256, (3, 32, 32, 3), np.uint8)
+    s = robot.run_layers(nets["encoder"], arrays, "encoder", images.astype(np.float32) / 255.0)
+    np.testing.assert_allclose(s, np.asarray(model.state(mparams, images)), rtol=1e-5, atol=1e-5)
+    without = robot.run_layers(plain["encoder"], arrays, "encoder", images.astype(np.float32) / 255.0)
+    assert np.abs(without - s).max() > 1e-3  # the blur is there and matters

@@ -44,6 +44,12 @@ What the camera sees next depends on the pose change alone, and many actions sha
 one: (25, 5, -28) barely moves the robot, like (0, 5, 0), but lies in a corner of the
 action box that random actions rarely visit, so a model fed the raw action guesses
 there, and the learners were measured to exploit the guess (README).
+
+``anti_alias`` (beyond the paper) blurs each stride-2 conv's input with a fixed 3x3
+binomial filter (``layers.blur3``, Zhang 2019). The paper's encoder subsamples without
+it, and a one-degree turn, about one pixel, was measured to move its state almost half
+as far as a 20 cm drive (``evaluate-model --smoothness``): a state that rough in the
+pose cannot be predicted from the action. The parameters keep their shapes.
 """
 
 from __future__ import annotations
@@ -57,7 +63,7 @@ import numpy as np
 
 from dreamjax import actions as A
 from dreamjax.model import pretrained
-from dreamjax.model.layers import Conv, ConvTranspose2x, leaky_relu
+from dreamjax.model.layers import Conv, ConvTranspose2x, blur3, leaky_relu
 
 VARIANTS = ("conv", "linear", "tsd", "standard_reward", "imagenet", "e2c", "occupancy")
 ACTION_REPS = ("conv", "spatial", "linear")
@@ -96,6 +102,7 @@ class ModelConfig:
     target_view: bool = False
     transition_residual: bool = False
     action_input: str = "action"
+    anti_alias: bool = False
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
@@ -186,6 +193,8 @@ class Encoder(nn.Module):
         cfg = self.cfg
         for i, (k, s, ch) in enumerate(encoder_plan(cfg)):
             fast = cfg.fast and not (s == 2 and x.shape[1] > 16 and x.shape[-1] >= 32)
+            if cfg.anti_alias and s == 2:
+                x = blur3(x)
             x = nn.relu(Conv(ch, k, s, fast=fast, name=f"conv_{i}")(x))
         if cfg.variant == "standard_reward":  # deterministic CNN features
             return x, jnp.full_like(x, -jnp.inf)

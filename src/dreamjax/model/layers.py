@@ -13,6 +13,8 @@ far below its FLOP rate, so each layer computes the same maths as one matmul:
   phase form on every decoder layer.
 
 ``*_reference`` are the plain ``lax`` forms; tests check both give the same output.
+
+:func:`blur3` is the fixed low-pass filter of anti-aliased downsampling (Zhang 2019).
 """
 
 from __future__ import annotations
@@ -142,6 +144,28 @@ class ConvTranspose2x(nn.Module):
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         f = conv_transpose2x if self.fast else conv_transpose2x_reference
         return f(x, k) + bias
+
+
+def blur3(x):
+    """The 3x3 binomial low-pass filter ([1, 2, 1] / 4 along H and along W), per channel,
+    edge-reflecting, keeping the size: x (B, H, W, C) -> (B, H, W, C).
+
+    Before a stride-2 conv it anti-aliases the subsampling (Zhang 2019, "Making
+    convolutional networks shift-invariant again"): conv then subsample equals
+    subsample(conv(x)), and blurring first removes the frequencies above the new
+    Nyquist limit, so a one-pixel shift of the input moves the output a little instead
+    of reshuffling it. Written as shifted adds, which cost next to nothing here.
+    """
+    for axis in (1, 2):
+        if x.shape[axis] < 2:
+            continue
+        pad = [(0, 0)] * x.ndim
+        pad[axis] = (1, 1)
+        p = jnp.pad(x, pad, mode="reflect")
+        n = x.shape[axis]
+        x = (lax.slice_in_dim(p, 0, n, axis=axis) + 2 * lax.slice_in_dim(p, 1, n + 1, axis=axis)
+             + lax.slice_in_dim(p, 2, n + 2, axis=axis)) / 4
+    return x
 
 
 def leaky_relu(x):

@@ -8,7 +8,10 @@ threshold, ``reach_m`` and the fingerprint (a SHA-256 of the layers and shapes).
 policy learned with ``reach`` d > 0 also carries the target head P (``target/fc``): its
 goal probability is H's only where P puts the target in view within d metres, as in the
 dreams it learned in (``dreamjax.dream.rollout.agreed_goal``); schema version 1 had no
-``reach_m`` and reads as d = 0. :meth:`Policy.load`
+``reach_m`` and reads as d = 0. Version 3 adds ``"blur": true`` to the encoder layers of
+an anti-aliased model (``model.anti_alias``), whose input is low-passed first
+(:func:`_blur3`); an older reader would skip it silently, hence the new version.
+:meth:`Policy.load`
 checks all of it and names what is wrong. This module imports only numpy (and OpenCV
 when a frame needs converting or resizing), never JAX.
 """
@@ -22,8 +25,8 @@ import zipfile
 
 import numpy as np
 
-SCHEMA_VERSION = 2
-READS = (1, 2)  # schema versions this module loads
+SCHEMA_VERSION = 3
+READS = (1, 2, 3)  # schema versions this module loads
 FORMAT = "dreamjax-policy"
 
 
@@ -59,10 +62,28 @@ def _conv(x, kernel, bias, stride: int):
     return (cols @ kernel.reshape(kh * kw * cin, cout) + bias).reshape(n, ho, wo, cout)
 
 
+def _blur3(x):
+    """The [1, 2, 1] / 4 binomial filter along H and W, edges reflected, size kept:
+    x (N, H, W, C) -> (N, H, W, C) (``dreamjax.model.layers.blur3``)."""
+    for axis in (1, 2):
+        if x.shape[axis] < 2:
+            continue
+        pad = [(0, 0)] * 4
+        pad[axis] = (1, 1)
+        p = np.pad(x, pad, mode="reflect")
+        n = x.shape[axis]
+        x = (np.take(p, range(0, n), axis) + 2 * np.take(p, range(1, n + 1), axis)
+             + np.take(p, range(2, n + 2), axis)) / x.dtype.type(4)
+    return x
+
+
 def run_layers(layers: list, arrays: dict, prefix: str, x):
-    """Apply a network's layer list: each {"name", "op": conv|dense, "stride", "act"}."""
+    """Apply a network's layer list: each {"name", "op": conv|dense, "stride", "act"},
+    and ``"blur": true`` where the layer's input is low-passed first."""
     for layer in layers:
         k, b = arrays[f"{prefix}/{layer['name']}/kernel"], arrays[f"{prefix}/{layer['name']}/bias"]
+        if layer.get("blur"):
+            x = _blur3(x)
         if layer["op"] == "conv":
             x = _conv(np.ascontiguousarray(x), k, b, layer.get("stride", 1))
         else:
