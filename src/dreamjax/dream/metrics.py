@@ -96,7 +96,9 @@ def pose_sensitivity(model: DreamingModel, params, starts: int = 20, seed: int =
     ||Enc(I') - Enc(I)||_1 (``state_change_l1``) and D1 of that one step, the ratio of
     mean ||f(Enc(I), a) - Enc(I')||_1 to it. A state smooth in the pose changes little
     for a one-degree turn (about one pixel at 64 x 64) and a transition that predicts it
-    has D1 well below 1."""
+    has D1 well below 1. With two or more starts, ``"another start"`` gives the scale: the
+    mean ||Enc(I_j) - Enc(I_i)||_1 between the start frames of starts i and j = i + 1
+    (cyclically), which lie anywhere in the room."""
     from dreamjax.evaluate import online
     from dreamjax.world import office
 
@@ -112,5 +114,10 @@ def pose_sensitivity(model: DreamingModel, params, starts: int = 20, seed: int =
     moves = jnp.tile(jnp.asarray([a for _, a in POSE_MOVES], jnp.float32), (starts, 1))
     change = np.asarray(_l1(s1, s0)).reshape(starts, -1).sum(axis=0)
     err = np.asarray(_l1(model.step(params, s0, moves), s1)).reshape(starts, -1).sum(axis=0)
-    return {n: {"state_change_l1": float(c / starts), "D1": float(e / c) if c > 0 else None}
-            for (n, _), c, e in zip(POSE_MOVES, change, err)}
+    out = {n: {"state_change_l1": float(c / starts), "D1": float(e / c) if c > 0 else None}
+           for (n, _), c, e in zip(POSE_MOVES, change, err)}
+    if starts >= 2:
+        first = s0[:: len(POSE_MOVES)]
+        out["another start"] = {"state_change_l1": float(jnp.mean(_l1(jnp.roll(first, -1, axis=0), first))),
+                                "D1": None}
+    return out
