@@ -136,3 +136,16 @@ def test_train_model_cli_errors(tmp_path, capsys):
     assert "config.json not found" in capsys.readouterr().err
     assert main(["train-model", "--out", str(tmp_path / "r"), "--data", "x", "--set", "train.epoch=1"]) == 2
     assert "unknown config field 'train.epoch'" in capsys.readouterr().err
+
+
+def test_train_model_resume_takes_only_transition_epochs(tiny_run, tmp_path, capsys):
+    import json
+    import shutil
+
+    run = str(tmp_path / "run")
+    shutil.copytree(tiny_run, run)
+    assert main(["train-model", "--out", run, "--resume", "--set", "train.lr=0.5"]) == 2
+    assert "no --set but train.transition_epochs=N" in capsys.readouterr().err
+    assert main(["train-model", "--out", run, "--resume", "--quiet", "--set", "train.transition_epochs=1"]) == 0
+    assert "trained 3 epochs" in capsys.readouterr().out
+    assert [e["transition_only"] for e in json.load(open(f"{run}/metrics.json"))["epochs"]] == [False, False, True]

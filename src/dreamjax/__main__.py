@@ -71,8 +71,10 @@ def cmd_train_model(args):
     if args.resume and os.path.exists(os.path.join(args.out, "config.json")):
         saved = train.read_json(os.path.join(args.out, "config.json"))["config"]
         cfg = C.from_dict(train.DreamConfig, saved)
-        if args.overrides or args.data:
-            raise ValueError("--resume continues a run with its own config: give no --data or --set")
+        if args.data or any(not o.startswith("train.transition_epochs=") for o in args.overrides):
+            raise ValueError("--resume continues a run with its own config: give no --data, and no --set but "
+                             "train.transition_epochs=N (to add transition epochs to a trained run)")
+        cfg = C.apply_overrides(cfg, args.overrides)
     else:
         if not args.data:
             raise ValueError("--data is required for a new run")

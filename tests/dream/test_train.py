@@ -524,3 +524,27 @@ def test_compose_weight_trains_two_recorded_steps_taken_as_one(trained, tiny_rec
         with pytest.raises(train.TrainingError, match="compose_weight must be >= 0 and needs"):
             train.prepare(tiny_cfg(tiny_recording, "train.compose_weight=1", "train.rollout_steps=2",
                                    "model.action_input=pose", bad), rec)
+
+
+def test_transition_epochs_train_the_transition_alone_and_extend_a_trained_run(trained, tiny_recording, tmp_path):
+    run = str(tmp_path / "extended")
+    shutil.copytree(trained, run)
+    cfg = tiny_cfg(tiny_recording, "train.epochs=2", "train.transition_epochs=2")
+    train.train(run, cfg, resume=True, progress=False)
+    epochs = json.load(open(os.path.join(run, "metrics.json")))["epochs"]
+    assert [(e["epoch"], e["transition_only"]) for e in epochs] == [(1, False), (2, False), (3, True), (4, True)]
+    assert epochs[-1]["train"]["state"] < epochs[1]["train"]["state"]
+    assert json.load(open(os.path.join(run, "config.json")))["config"]["train"]["transition_epochs"] == 2
+    before, after = final_params(trained), final_params(run)
+    for name in before:
+        same = all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in
+                   zip(jax.tree_util.tree_leaves(before[name]), jax.tree_util.tree_leaves(after[name])))
+        assert same == (name != "transition"), name
+    # from scratch, the same config ends where the extension did
+    fresh = str(tmp_path / "fresh")
+    train.train(fresh, cfg, progress=False)
+    for x, y in zip(jax.tree_util.tree_leaves(after), jax.tree_util.tree_leaves(final_params(fresh))):
+        assert np.array_equal(np.asarray(x), np.asarray(y))
+    with pytest.raises(train.TrainingError, match="only train.transition_epochs may grow"):
+        train.train(run, tiny_cfg(tiny_recording, "train.epochs=2", "train.transition_epochs=1"), resume=True,
+                    progress=False)

@@ -22,6 +22,13 @@ batches with an equal share of every target, each share decoded by its target's
 decoder, so every decoder learns at every step (one-target batches gave each decoder
 one step in seven and, measured here, D2 0.390 against conv's 0.288).
 
+``train.transition_epochs`` n > 0 (beyond the paper) adds n epochs after the joint
+ones in which only the transition (F and G) learns, on the same loss, the encoder,
+decoder, R and P held where the joint epochs left them (:func:`transition_only`). In
+the joint epochs f chases an encoder that moves at every step; held still, the
+states it regresses stop moving. Measured in the README: f fitted alone to the
+frozen encodings of ``runs/fvs_gsvpsc`` took D1 from 1.09 to 0.79.
+
 Shell: a run folder with ``config.json``, ``metrics.json``, an Orbax checkpoint per
 epoch and ``state.json`` naming the last good one; ``--resume`` continues from it
 and ends with the same parameters as an uninterrupted run.
@@ -75,6 +82,7 @@ class TrainConfig:
     mirror: bool = False  # True: reflect a random half of each training batch left-right (beyond the paper)
     still_weight: float = 0.0  # w > 0: f(s, no motion) = s, w ||f(s, 0) - s||^2 on encoded states (beyond the paper)
     compose_weight: float = 0.0  # w > 0: f(s_t, a_t then a_t+1) = Enc(I_t+2), pose input (beyond the paper)
+    transition_epochs: int = 0  # n > 0: n more epochs after ``epochs`` that train f alone (beyond the paper)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -343,21 +351,35 @@ def make_optimizer(tc: TrainConfig, steps_per_epoch: int):
     return (optax.chain(optax.clip_by_global_norm(tc.clip_norm), adam) if tc.clip_norm > 0 else adam), schedule
 
 
-def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
-    """Jitted (train_step, eval_step)."""
+def transition_only(params, trained):
+    """``params`` with every subtree but ``"transition"`` from ``trained`` without
+    gradient: the loss then reaches the transition alone (``train.transition_epochs``)."""
+    return {k: v if k == "transition" else jax.lax.stop_gradient(trained[k]) for k, v in params.items()}
 
-    def train_step(params, opt_state, key, batch, pos_weight, target, member_w=None, rel=None):
+
+def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
+    """Jitted (train_step, eval_step). ``train_step(..., frozen=True)`` updates the
+    transition's parameters only (the others get neither gradient nor Adam's update)."""
+
+    def train_step(params, opt_state, key, batch, pos_weight, target, member_w=None, rel=None, frozen=False):
         if tc.mirror:
             batch, rel = mirror_batch(jax.random.fold_in(key, 1), batch, rel)
-        (_, metrics), grads = jax.value_and_grad(
-            lambda p: joint_loss(model, tc, p, key, batch, pos_weight, target, member_w, rel), has_aux=True)(params)
+
+        def loss(p):
+            return joint_loss(model, tc, transition_only(p, params) if frozen else p, key, batch, pos_weight,
+                              target, member_w, rel)
+
+        (_, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params)
         updates, opt_state = optimizer.update(grads, opt_state, params)
+        if frozen:
+            updates = {k: v if k == "transition" else jax.tree_util.tree_map(jnp.zeros_like, v)
+                       for k, v in updates.items()}
         return optax.apply_updates(params, updates), opt_state, metrics
 
     def eval_step(params, key, batch, pos_weight, target, rel=None):
         return joint_loss(model, tc, params, key, batch, pos_weight, target, rel=rel)[1]
 
-    return jax.jit(train_step), jax.jit(eval_step)
+    return jax.jit(train_step, static_argnames="frozen"), jax.jit(eval_step)
 
 
 # -- the shell: run folders and checkpoints -----------------------------------------
@@ -625,9 +647,15 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
 
     start, history = 0, []
     if resume and os.path.exists(state_path):
-        saved = C.from_dict(DreamConfig, read_json(os.path.join(run, "config.json"))["config"])
+        saved_file = read_json(os.path.join(run, "config.json"))
+        saved = C.from_dict(DreamConfig, saved_file["config"])
+        more = dataclasses.replace(saved, train=dataclasses.replace(
+            saved.train, transition_epochs=cfg.train.transition_epochs))
+        if more != cfg or cfg.train.transition_epochs < saved.train.transition_epochs:
+            raise TrainingError(f"{run}: --resume with a different config than the run's config.json (only "
+                                f"train.transition_epochs may grow, to add transition epochs to a trained run)")
         if saved != cfg:
-            raise TrainingError(f"{run}: --resume with a different config than the run's config.json")
+            data.write_json(os.path.join(run, "config.json"), {**saved_file, "config": C.to_dict(cfg)})
         state = read_json(state_path)
         restored = restore_checkpoint(os.path.join(run, state["checkpoint"]), params, opt_state)
         params, opt_state, start = restored["params"], restored["opt_state"], state["epoch"]
@@ -639,16 +667,19 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
             "pos_weight": pos_weight, "train_episodes": train_rec.episodes.tolist(),
             "val_episodes": val_rec.episodes.tolist()})
 
-    for epoch in range(start, cfg.train.epochs):
+    total = cfg.train.epochs + cfg.train.transition_epochs
+    for epoch in range(start, total):
         t0, ms, n_pairs = time.perf_counter(), [], 0
+        frozen = epoch >= cfg.train.epochs
         first = history[0]["train"]["loss"] if history else math.inf  # the divergence guard's yardstick
         bar = tqdm(_batches(train_rec, cfg, epoch, drop_last=True), total=steps_per_epoch, disable=not progress,
-                   desc=f"epoch {epoch + 1}/{cfg.train.epochs}", unit="batch", dynamic_ncols=True)
+                   desc=f"epoch {epoch + 1}/{total}" + (" (transition only)" if frozen else ""), unit="batch",
+                   dynamic_ncols=True)
         for step, (target, idx, batch) in enumerate(bar):
             k = jax.random.fold_in(jax.random.fold_in(key, epoch), step)
             member_w = None if counts is None else counts[:, idx]
             params_new, opt_state_new, m = train_step(params, opt_state, k, batch, pos_weight, target, member_w,
-                                                      _rel(train_rec, cfg, idx))
+                                                      _rel(train_rec, cfg, idx), frozen=frozen)
             m = {name: float(v) for name, v in m.items()}
             if not math.isfinite(m["loss"]) or m["loss"] > DIVERGED * abs(first):
                 bar.close()
@@ -666,6 +697,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
         val = [eval_step(params, jax.random.fold_in(key, 10**6 + i), b, pos_weight, t, _rel(val_rec, cfg, idx))
                for i, (t, idx, b) in enumerate(_batches(val_rec, cfg, 0, drop_last=False))] if val_rec.num_pairs else []
         entry = {"epoch": epoch + 1, "lr": float(schedule((epoch + 1) * steps_per_epoch - 1)),
+                 "transition_only": frozen,
                  "train": _mean(ms), "val": _mean([{n: float(v) for n, v in m.items()} for m in val]),
                  "train_s": train_s, "pairs_per_s": n_pairs / train_s}
         history.append(entry)
