@@ -265,6 +265,17 @@ def test_goal_weight_scales_only_the_goal_terms(trained, tiny_recording):
         np.testing.assert_allclose(named[7.0][name], named[1.0][name], rtol=1e-6)
 
 
+def test_the_transition_epochs_fit_the_states_alone(trained, tiny_recording):
+    model, params, saved = train.load_run(trained)
+    rec = train.data.load(tiny_recording)
+    batch = rec.pairs(rec.window_pairs(3)[:4], k=3)
+    tc = dataclasses.replace(saved.train, rollout_steps=3, still_weight=2.0, future_weight=0.25)
+    named = train.joint_loss(model, tc, params, make_key(1), batch, 2.0)[1]
+    want = 0.25 * (named["state"] + named["rollout_state"]) + 2.0 * named["still"]
+    np.testing.assert_allclose(train.state_terms(tc, named), want, rtol=1e-6)
+    assert float(named["future_recon"]) > 0 and float(named["goal"]) > 0  # in the joint loss, not in these
+
+
 def test_target_weight_counts_target_pixels_more(seg_recording, tmp_path):
     """train.target_weight: a fourth image channel marks the target's pixels (from the
     segmentation masks); they weigh 1 + w in both reconstruction terms, and the

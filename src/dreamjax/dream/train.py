@@ -23,11 +23,13 @@ decoder, so every decoder learns at every step (one-target batches gave each dec
 one step in seven and, measured here, D2 0.390 against conv's 0.288).
 
 ``train.transition_epochs`` n > 0 (beyond the paper) adds n epochs after the joint
-ones in which only the transition (F and G) learns, on the same loss, the encoder,
-decoder, R and P held where the joint epochs left them (:func:`transition_only`). In
-the joint epochs f chases an encoder that moves at every step; held still, the
-states it regresses stop moving. Measured in the README: f fitted alone to the
-frozen encodings of ``runs/fvs_gsvpsc`` took D1 from 1.09 to 0.79.
+ones in which only the transition (F and G) learns, the encoder, decoder, R and P held
+where the joint epochs left them (:func:`transition_only`), on the state terms alone
+(:func:`state_terms`). In the joint loss the decoded image's error and the heads' terms
+on predicted states outweigh the state's error many times over (on ``runs/fvs_gsvpsc``
+about 90 for P, 70 for its in-view logit, 93 for the image against 3 for the state),
+and f matched what they read, not the encoder's state: D1 1.09. Fitted to the frozen
+encodings' state error alone, f reached D1 0.79 (README).
 
 Shell: a run folder with ``config.json``, ``metrics.json``, an Orbax checkpoint per
 epoch and ``state.json`` naming the last good one; ``--resume`` continues from it
@@ -82,7 +84,7 @@ class TrainConfig:
     mirror: bool = False  # True: reflect a random half of each training batch left-right (beyond the paper)
     still_weight: float = 0.0  # w > 0: f(s, no motion) = s, w ||f(s, 0) - s||^2 on encoded states (beyond the paper)
     compose_weight: float = 0.0  # w > 0: f(s_t, a_t then a_t+1) = Enc(I_t+2), pose input (beyond the paper)
-    transition_epochs: int = 0  # n > 0: n more epochs after ``epochs`` that train f alone (beyond the paper)
+    transition_epochs: int = 0  # n > 0: n more epochs after ``epochs`` fitting f alone to the states (beyond)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -351,6 +353,15 @@ def make_optimizer(tc: TrainConfig, steps_per_epoch: int):
     return (optax.chain(optax.clip_by_global_norm(tc.clip_norm), adam) if tc.clip_norm > 0 else adam), schedule
 
 
+def state_terms(tc: TrainConfig, named: dict):
+    """The loss of the transition-only epochs: of the named terms of :func:`joint_loss`
+    only those that compare f's predictions with the encoder's states, each with its
+    weight, lambda (state + rollout_state) + compose + still, without the decoded image
+    and the heads' terms."""
+    return (tc.future_weight * (named["state"] + named.get("rollout_state", 0.0))
+            + tc.compose_weight * named.get("compose", 0.0) + tc.still_weight * named.get("still", 0.0))
+
+
 def transition_only(params, trained):
     """``params`` with every subtree but ``"transition"`` from ``trained`` without
     gradient: the loss then reaches the transition alone (``train.transition_epochs``)."""
@@ -366,8 +377,9 @@ def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
             batch, rel = mirror_batch(jax.random.fold_in(key, 1), batch, rel)
 
         def loss(p):
-            return joint_loss(model, tc, transition_only(p, params) if frozen else p, key, batch, pos_weight,
-                              target, member_w, rel)
+            total, named = joint_loss(model, tc, transition_only(p, params) if frozen else p, key, batch,
+                                      pos_weight, target, member_w, rel)
+            return (state_terms(tc, named) if frozen else total), named
 
         (_, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params)
         updates, opt_state = optimizer.update(grads, opt_state, params)
