@@ -26,10 +26,11 @@ one step in seven and, measured here, D2 0.390 against conv's 0.288).
 ones in which only the transition (F and G) learns, the encoder, decoder, R and P held
 where the joint epochs left them (:func:`transition_only`), on the state terms alone
 (:func:`state_terms`). In the joint loss the decoded image's error and the heads' terms
-on predicted states outweigh the state's error many times over (on ``runs/fvs_gsvpsc``
-about 90 for P, 70 for its in-view logit, 93 for the image against 3 for the state),
-and f matched what they read, not the encoder's state: D1 1.09. Fitted to the frozen
-encodings' state error alone, f reached D1 0.79 (README).
+outweigh the state's error many times over (on ``runs/fvs_gsvpsc``'s validation pairs,
+weighted: 93 for the image, 103 and 74 for P's position and in-view terms, 12 for R's,
+against 3.3 for the one-step state), and f matched what they read, not the encoder's
+state: D1 1.09. Fitted to the frozen encodings' state error alone, f reached D1 0.79
+(README).
 
 Shell: a run folder with ``config.json``, ``metrics.json``, an Orbax checkpoint per
 epoch and ``state.json`` naming the last good one; ``--resume`` continues from it
