@@ -24,6 +24,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from dreamjax.robot import policy as robot_policy
+
 DN = ("NHWC", "HWIO", "NHWC")
 
 
@@ -154,18 +156,10 @@ def blur3(x):
     convolutional networks shift-invariant again"): conv then subsample equals
     subsample(conv(x)), and blurring first removes the frequencies above the new
     Nyquist limit, so a one-pixel shift of the input moves the output a little instead
-    of reshuffling it. Written as shifted adds, which cost next to nothing here.
+    of reshuffling it. The same filter as the exported policy's (``robot.policy.blur3``),
+    shifted adds that cost next to nothing here.
     """
-    for axis in (1, 2):
-        if x.shape[axis] < 2:
-            continue
-        pad = [(0, 0)] * x.ndim
-        pad[axis] = (1, 1)
-        p = jnp.pad(x, pad, mode="reflect")
-        n = x.shape[axis]
-        x = (lax.slice_in_dim(p, 0, n, axis=axis) + 2 * lax.slice_in_dim(p, 1, n + 1, axis=axis)
-             + lax.slice_in_dim(p, 2, n + 2, axis=axis)) / 4
-    return x
+    return robot_policy.blur3(x, jnp)
 
 
 def leaky_relu(x):

@@ -10,7 +10,7 @@ goal probability is H's only where P puts the target in view within d metres, as
 dreams it learned in (``dreamjax.dream.rollout.agreed_goal``); schema version 1 had no
 ``reach_m`` and reads as d = 0. Version 3 adds ``"blur": true`` to the encoder layers of
 an anti-aliased model (``model.anti_alias``), whose input is low-passed first
-(:func:`_blur3`); an older reader would skip it silently, hence the new version.
+(:func:`blur3`); an older reader would skip it silently, hence the new version.
 :meth:`Policy.load`
 checks all of it and names what is wrong. This module imports only numpy (and OpenCV
 when a frame needs converting or resizing), never JAX.
@@ -62,18 +62,23 @@ def _conv(x, kernel, bias, stride: int):
     return (cols @ kernel.reshape(kh * kw * cin, cout) + bias).reshape(n, ho, wo, cout)
 
 
-def _blur3(x):
-    """The [1, 2, 1] / 4 binomial filter along H and W, edges reflected, size kept:
-    x (N, H, W, C) -> (N, H, W, C) (``dreamjax.model.layers.blur3``)."""
+def blur3(x, xp=np):
+    """The 3x3 binomial low-pass filter ([1, 2, 1] / 4 along H and along W), per channel,
+    edge-reflecting, keeping the size: x (N, H, W, C) -> (N, H, W, C). ``xp`` is the array
+    module, numpy here and ``jax.numpy`` in the model (``dreamjax.model.layers.blur3``),
+    so that both run the same filter."""
     for axis in (1, 2):
-        if x.shape[axis] < 2:
+        n = x.shape[axis]
+        if n < 2:
             continue
         pad = [(0, 0)] * 4
         pad[axis] = (1, 1)
-        p = np.pad(x, pad, mode="reflect")
-        n = x.shape[axis]
-        x = (np.take(p, range(0, n), axis) + 2 * np.take(p, range(1, n + 1), axis)
-             + np.take(p, range(2, n + 2), axis)) / x.dtype.type(4)
+        p = xp.pad(x, pad, mode="reflect")
+
+        def shifted(i):
+            return p[(slice(None),) * axis + (slice(i, i + n),)]
+
+        x = (shifted(0) + 2 * shifted(1) + shifted(2)) / 4
     return x
 
 
@@ -83,7 +88,7 @@ def run_layers(layers: list, arrays: dict, prefix: str, x):
     for layer in layers:
         k, b = arrays[f"{prefix}/{layer['name']}/kernel"], arrays[f"{prefix}/{layer['name']}/bias"]
         if layer.get("blur"):
-            x = _blur3(x)
+            x = blur3(x)
         if layer["op"] == "conv":
             x = _conv(np.ascontiguousarray(x), k, b, layer.get("stride", 1))
         else:
