@@ -257,6 +257,22 @@ def test_init_action_starts_the_actor_at_that_constant_action(algo):
     assert np.abs(acts[0] - [5.0, 18.0, -5.0]).max() > 3.0
 
 
+def test_init_std_sets_the_first_sampling_sigma():
+    """init_std: the gradient learners' first actor samples with that sigma (pre-squash)."""
+    from dreamjax.learn import reinforce
+    from dreamjax.learn import policy as P
+    from dreamjax.rng import make_key
+
+    model, mparams, s0 = _untrained_model()
+    for std in (0.5, 0.1):
+        learner = reinforce.make(model, mparams, cfg("unused", "reinforce", f"init_std={std}"))
+        state = learner.init(make_key(3))
+        np.testing.assert_allclose(np.exp(np.asarray(state["params"]["actor"]["log_std"])), [std] * 3, rtol=1e-6)
+        mu = P.mean(state["params"]["actor"], s0)
+        u = P.sample(state["params"]["actor"], make_key(4), np.tile(s0[:1], (4000, 1, 1, 1)))[1]
+        np.testing.assert_allclose(np.asarray(u - mu[:1]).std(0), [std] * 3, rtol=0.06)
+
+
 @pytest.mark.parametrize("field, value", [("rl.lam", 0.9), ("rl.bootstrap", "false")])
 def test_rl_fields_reach_the_actor_critic_update(field, value):
     """rl.lam and rl.bootstrap: the same dream (same key, same first actor and critic),
@@ -334,6 +350,9 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
         cfg(tiny_run, "actor-critic", "rl.lam=1.5")
     with pytest.raises(ValueError, match="init_action must be 3 finite values"):
         cfg(tiny_run, "cmaes", "init_action=[0,10]")
+    for bad in ("0", "-0.1", "nan"):
+        with pytest.raises(ValueError, match="init_std must be a finite value > 0"):
+            cfg(tiny_run, "reinforce", f"init_std={bad}")
     with pytest.raises(ValueError, match="rl.batch must be >= 1"):
         cfg(tiny_run, "reinforce", "rl.batch=0")
     assert main(["learn", "--model", str(tmp_path / "nope"), "--algo", "reinforce", "--out", str(tmp_path / "x")]) == 2

@@ -86,7 +86,9 @@ class LearnConfig:
     midpoint, (0, 10, 0); beyond the paper); ``view_starts``, with a model whose target
     head P tells whether the target is in view, draws the real starts only from the
     recorded frames where P puts the target in view, as the approach trials start
-    (``learn.run.real_bank``; beyond the paper)."""
+    (``learn.run.real_bank``; beyond the paper); ``init_std``, the sampling sigma
+    (pre-squash) the actor of REINFORCE and actor-critic starts from; it is learned
+    from there (``policy.init_actor``; the paper does not give it)."""
 
     model: str = ""
     algo: str = "actor-critic"
@@ -100,6 +102,7 @@ class LearnConfig:
     reach: float = 0.0
     shaping: float = 0.0
     init_action: tuple[float, ...] = ()
+    init_std: float = P.INIT_STD
     view_starts: bool = False
     rl: RLConfig = RLConfig()
     cmaes: CMAESConfig = CMAESConfig()
@@ -124,6 +127,7 @@ class LearnConfig:
             raise ValueError(f"rl.lam must be in [0, 1], got {self.rl.lam}")
         if self.init_action:
             P.check_init_action(self.init_action)
+        P.check_init_std(self.init_std)
         if not 0.0 <= self.mix <= 1.0:
             raise ValueError(f"mix must be in [0, 1], got {self.mix}")
         if self.cmaes.form not in ("auto", "sep", "full"):
@@ -186,7 +190,7 @@ def gradient_learner(model, mparams, cfg: LearnConfig, loss_fn, critic: bool) ->
 
     def init(key):
         ka, kc = jax.random.split(key)
-        params = {"actor": P.init_actor(ka, shape, cfg.hidden, cfg.init_action)}
+        params = {"actor": P.init_actor(ka, shape, cfg.hidden, cfg.init_action, cfg.init_std)}
         if critic:
             params["critic"] = P.init_critic(kc, shape, cfg.hidden)
         return {"params": params, "opt_state": opt.init(params)}

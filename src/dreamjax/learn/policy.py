@@ -22,7 +22,7 @@ import numpy as np
 from dreamjax import actions as A
 from dreamjax.model.layers import Conv
 
-INIT_LOG_STD = float(np.log(0.5))
+INIT_STD = 0.5
 LOG_2PI = float(np.log(2 * np.pi))
 INIT_HEAD_SCALE = 0.01
 
@@ -42,8 +42,9 @@ class Net(nn.Module):
         return Conv(self.out, 1, name="conv_1")(h).reshape(s.shape[0], self.out)
 
 
-def init_actor(key, state_shape, hidden: int = 32, action=()) -> dict:
-    """``{"net": ..., "log_std": (3,)}`` for states of ``state_shape``. With ``action``
+def init_actor(key, state_shape, hidden: int = 32, action=(), std: float = INIT_STD) -> dict:
+    """``{"net": ..., "log_std": (3,)}`` for states of ``state_shape``; sigma starts at
+    ``std`` (in pre-squash units, the unit action range spans about +-1). With ``action``
     (3 physical values strictly inside the bounds) the actor starts as nearly that
     constant policy: the output layer's bias is atanh(to_unit(action)) and its kernel
     is scaled by ``INIT_HEAD_SCALE``, as policy heads commonly are (Andrychowicz et al.
@@ -54,7 +55,7 @@ def init_actor(key, state_shape, hidden: int = 32, action=()) -> dict:
         last = "conv_1" if "conv_1" in net else "fc_1"
         bias = jnp.arctanh(jnp.asarray(A.to_unit(check_init_action(action)), jnp.float32))
         net = {**net, last: {"kernel": net[last]["kernel"] * INIT_HEAD_SCALE, "bias": bias}}
-    return {"net": net, "log_std": jnp.full((3,), INIT_LOG_STD, jnp.float32)}
+    return {"net": net, "log_std": jnp.full((3,), np.log(check_init_std(std)), jnp.float32)}
 
 
 def check_init_action(action) -> np.ndarray:
@@ -68,6 +69,13 @@ def check_init_action(action) -> np.ndarray:
         c = int(np.argmin(inside))
         raise ValueError(f"init_action: {A.NAMES[c]}={a[c]:g} must lie strictly inside ({A.LOW[c]:g}, {A.HIGH[c]:g})")
     return a
+
+
+def check_init_std(std) -> float:
+    """``std`` as a float, or a ValueError: sigma must be finite and > 0."""
+    if not (np.isfinite(std) and std > 0):
+        raise ValueError(f"init_std must be a finite value > 0, got {std}")
+    return float(std)
 
 
 def init_critic(key, state_shape, hidden: int = 32) -> dict:
