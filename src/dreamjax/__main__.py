@@ -258,7 +258,7 @@ def cmd_evaluate(args):
         tag = {office.SEEN_TARGETS: "seen", office.UNSEEN_TARGETS: "unseen"}.get(tuple(targets), "custom")
         tag += "_obstacle" if args.obstacle else ""
         layout = office.room_layout()
-    result.update({"policy": args.policy, "algo": cfg.algo, "seed": args.seed})
+    result.update({"policy": args.policy, "algo": cfg.algo, "seed": args.seed, "policy_seed": cfg.seed})
     out_json = args.json or os.path.join(args.policy, f"eval_{args.mode}_{cfg.task}_{tag}.json")
     out_png = args.plot or os.path.splitext(out_json)[0] + ".png"
     data.write_json(out_json, result)
@@ -442,7 +442,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dream-replay", action="store_true",
                    help="online: also act in the dream along each trial's path (open loop from its first frame "
                         "under its actions) and report how differently the policy acts there")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="the trials' seed (the JSON's seed; policy_seed is the "
+                   "policy's learn seed)")
     p.add_argument("--json", help="result file (default: <policy>/eval_<mode>_<task>_<tag>.json)")
     p.add_argument("--plot", help="top-down trajectory picture (default: beside the JSON, .png)")
     p.add_argument("--quiet", action="store_true")

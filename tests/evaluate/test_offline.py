@@ -1,4 +1,5 @@
 import dataclasses
+import json
 import math
 import re
 
@@ -87,7 +88,7 @@ def test_a_reach_policy_stops_offline_only_where_the_target_head_agrees(tiny_hea
     from dreamjax.__main__ import main as dreamjax_main
 
     out = str(tmp_path / "const")
-    run.learn(out, run.LearnConfig(model=tiny_head_run, algo="constant", reach=0.7), progress=False)
+    run.learn(out, run.LearnConfig(model=tiny_head_run, algo="constant", reach=0.7, seed=4), progress=False)
     _, model, mparams, policy, pparams = run.load_policy(out)
     fires = fire_in_view(mparams)
     rec = data.load(eval_recording)
@@ -102,9 +103,12 @@ def test_a_reach_policy_stops_offline_only_where_the_target_head_agrees(tiny_hea
     seen = []
     real = offline.evaluate
     monkeypatch.setattr(offline, "evaluate", lambda *a, **k: seen.append(k["reach"]) or real(*a, **k))
+    js = str(tmp_path / "offline.json")
     assert dreamjax_main(["evaluate", "--policy", out, "--mode", "offline", "--trials", "2", "--data",
-                          eval_recording]) == 0
+                          eval_recording, "--seed", "2", "--json", js]) == 0
     assert seen == [0.7]
+    saved = json.load(open(js))
+    assert saved["seed"] == 2 and saved["policy_seed"] == 4  # the trials' seed, the policy's learn seed
     assert re.search(r"the dream's goal stopped \d+\.\d% of the trials, \d+\.\d% short of the target",
                      capsys.readouterr().out)
 
