@@ -350,8 +350,11 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
         cfg(tiny_run, "actor-critic", "rl.lam=1.5")
     with pytest.raises(ValueError, match="init_action must be 3 finite values"):
         cfg(tiny_run, "cmaes", "init_action=[0,10]")
-    for bad in ("0", "-0.1", "nan"):
+    for bad in ("0", "-0.1"):
         with pytest.raises(ValueError, match="init_std must be a finite value > 0"):
+            cfg(tiny_run, "reinforce", f"init_std={bad}")
+    for bad in ("nan", "inf"):
+        with pytest.raises(ValueError, match=f"config field 'init_std': '{bad}' is not a valid float"):
             cfg(tiny_run, "reinforce", f"init_std={bad}")
     with pytest.raises(ValueError, match="rl.batch must be >= 1"):
         cfg(tiny_run, "reinforce", "rl.batch=0")
