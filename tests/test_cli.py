@@ -72,6 +72,10 @@ def test_evaluate_model_and_dream_on_a_trained_run(tiny_run, tmp_path, capsys):
     assert main(["dream", "--model", tiny_run, "--out", png, "--steps", "4", "--rows", "2"]) == 0
     img = cv2.imread(png)
     assert img.shape[0] > 4 * 32 and img.shape[1] > 5 * 64
+    capsys.readouterr()
+    bad = str(tmp_path / "bad.png")
+    assert main(["dream", "--model", tiny_run, "--out", bad, "--steps", "4", "--episode", "99"]) == 2
+    assert "no episode 99" in capsys.readouterr().err and not os.path.exists(bad)
 
 
 def test_evaluate_model_smoothness_moves_from_the_same_pose(tiny_run, tmp_path, capsys):

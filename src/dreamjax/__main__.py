@@ -170,7 +170,8 @@ def cmd_dream(args):
 
     model, params, cfg = train.load_run(args.model)
     rec = data.load(args.data or cfg.data)
-    img = pictures.dream_picture(model, params, rec, steps=args.steps, rows=args.rows, seed=args.seed)
+    img = pictures.dream_picture(model, params, rec, steps=args.steps, rows=args.rows, seed=args.seed,
+                                 episode=args.episode)
     draw.save(args.out, img)
     print(f"wrote {args.out}")
 
@@ -409,6 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", help="recording for the real trajectory (default: the run's own)")
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--rows", type=int, default=3, help="dreams from random starts")
+    p.add_argument("--episode", type=int, help="the real episode drawn above its dream (default: a random one, "
+                   "preferring those that start with the target in view)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_dream)
 

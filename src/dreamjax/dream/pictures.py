@@ -9,6 +9,7 @@ import numpy as np
 from dreamjax.rng import make_key
 from dreamjax import data, draw
 from dreamjax.dream import rollout
+from dreamjax.evaluate.common import good_start
 from dreamjax.world.collect import random_actions
 
 
@@ -16,10 +17,37 @@ def _to_uint8(x) -> np.ndarray:
     return (np.clip(np.asarray(x), 0.0, 1.0) * 255).round().astype(np.uint8)
 
 
-def dream_picture(model, params, rec: data.Recording, steps: int = 10, rows: int = 3, seed: int = 0) -> np.ndarray:
+def pick_episode(rec: data.Recording, steps: int, rng: np.random.Generator, episode: int | None = None) -> int | None:
+    """The real episode drawn above its dream: ``episode`` if given, else a random one
+    of more than ``steps`` frames, preferring those whose first frame has the target in
+    view (where poses, targets and their sizes are known), so that the strip shows
+    whether the dream moves the target as the actions do. None if no episode is long
+    enough."""
+    length = {int(e): int((rec.frame_episode == e).sum()) for e in rec.episodes}
+    if episode is not None:
+        if episode not in length:
+            raise ValueError(f"{rec.root}: no episode {episode} (it holds {len(length)} episodes, "
+                             f"{min(length, default=0)}-{max(length, default=0)})")
+        if length[episode] <= steps:
+            raise ValueError(f"{rec.root}: episode {episode} has {length[episode]} frames; "
+                             f"{steps} steps need {steps + 1}")
+        return episode
+    long = [e for e, n in length.items() if n > steps]
+    radii = rec.manifest.get("world", {}).get("target_radii_m")
+    if rec.poses is not None and radii:
+        first = {e: int(np.flatnonzero(rec.frame_episode == e)[0]) for e in long}
+        in_view = [e for e, f in first.items() if rec.target_id[f] >= 0 and not np.isnan(rec.target_xy[f]).any()
+                   and good_start(rec.poses[f], rec.target_xy[f], radii[rec.target_id[f]])]
+        long = in_view or long
+    return int(rng.choice(long)) if long else None
+
+
+def dream_picture(model, params, rec: data.Recording, steps: int = 10, rows: int = 3, seed: int = 0,
+                  episode: int | None = None) -> np.ndarray:
     """The BGR picture of (a) ``rows`` dreams from N(0, 1) under random actions, (b) a
-    held-out real trajectory above its dream from the same start image and actions,
-    and (c) for tsd, one real frame decoded by every target's decoder."""
+    real trajectory above its dream from the same start image and actions (episode
+    from :func:`pick_episode`), and (c) for tsd, one real frame decoded by every
+    target's decoder."""
     if model.decoder is None:
         raise ValueError(f"model variant {model.cfg.variant!r} has no decoder: there is nothing to draw")
     rng = np.random.default_rng(seed)
@@ -38,9 +66,8 @@ def dream_picture(model, params, rec: data.Recording, steps: int = 10, rows: int
         label = f"dream {r + 1} from s0 ~ N(0,1), random actions" + (f", decoder {names[t]}" if tsd and names else "")
         sections.append(draw.title(draw.frame_strip(frames, labels=[f"t={i}" for i in range(steps + 1)]), label))
 
-    moving = [e for e in rec.episodes if (rec.frame_episode == e).sum() > steps]
-    if moving:
-        e = int(rng.choice(moving))
+    e = pick_episode(rec, steps, rng, episode)
+    if e is not None:
         idx = np.flatnonzero(rec.frame_episode == e)[: steps + 1]
         pairs = np.flatnonzero(np.isin(rec.pair_frame, idx[:-1]))
         real = rec.images[idx]

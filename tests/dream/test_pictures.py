@@ -1,0 +1,48 @@
+"""Which real episode the dream picture draws above its dream."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from dreamjax import data
+from dreamjax.dream.pictures import pick_episode
+
+
+def _first_frames(rec):
+    return {int(e): int(np.flatnonzero(rec.frame_episode == e)[0]) for e in rec.episodes}
+
+
+def _with_target_ahead_only_in(rec, episode):
+    """A copy of ``rec`` whose targets lie 2 m ahead of ``episode``'s first pose and
+    behind every other episode's first pose."""
+    xy = rec.target_xy.copy()
+    for e, f in _first_frames(rec).items():
+        x, y, th = rec.poses[f]
+        d = 2.0 if e == episode else -2.0
+        xy[rec.frame_episode == e] = (x + d * np.cos(th), y + d * np.sin(th))
+    return dataclasses.replace(rec, target_xy=xy)
+
+
+def test_the_picture_prefers_an_episode_that_starts_with_the_target_in_view(tiny_recording):
+    rec = data.load(tiny_recording)
+    assert len(rec.episodes) >= 3
+    for ahead in (int(rec.episodes[0]), int(rec.episodes[-1])):
+        moved = _with_target_ahead_only_in(rec, ahead)
+        picked = {pick_episode(moved, 4, np.random.default_rng(seed)) for seed in range(8)}
+        assert picked == {ahead}
+    none_ahead = _with_target_ahead_only_in(rec, -1)  # the target behind every start: any episode will do
+    picked = {pick_episode(none_ahead, 4, np.random.default_rng(seed)) for seed in range(16)}
+    assert len(picked) > 1 and picked <= {int(e) for e in rec.episodes}
+
+
+def test_the_picture_draws_the_episode_asked_for_and_names_a_bad_one(tiny_recording):
+    rec = data.load(tiny_recording)
+    e = int(rec.episodes[1])
+    assert pick_episode(rec, 4, np.random.default_rng(0), episode=e) == e
+    with pytest.raises(ValueError, match="no episode 99"):
+        pick_episode(rec, 4, np.random.default_rng(0), episode=99)
+    frames = int((rec.frame_episode == e).sum())
+    with pytest.raises(ValueError, match=f"episode {e} has {frames} frames; {frames} steps need {frames + 1}"):
+        pick_episode(rec, frames, np.random.default_rng(0), episode=e)
+    assert pick_episode(rec, frames, np.random.default_rng(0)) is None  # no episode long enough: no section
