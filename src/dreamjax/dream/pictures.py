@@ -9,7 +9,8 @@ import numpy as np
 from dreamjax.rng import make_key
 from dreamjax import data, draw
 from dreamjax.dream import rollout
-from dreamjax.evaluate.common import good_start
+from dreamjax.errors import StageError
+from dreamjax.evaluate import offline
 from dreamjax.world.collect import random_actions
 
 
@@ -19,11 +20,12 @@ def _to_uint8(x) -> np.ndarray:
 
 def pick_episode(rec: data.Recording, steps: int, rng: np.random.Generator, episode: int | None = None) -> int | None:
     """The real episode drawn above its dream: ``episode`` if given, else a random one
-    of more than ``steps`` frames, preferring those whose first frame has the target in
-    view (where poses, targets and their sizes are known), so that the strip shows
-    whether the dream moves the target as the actions do. None if no episode is long
-    enough."""
-    length = {int(e): int((rec.frame_episode == e).sum()) for e in rec.episodes}
+    of more than ``steps`` frames, preferring those whose first frame could start an
+    offline trial (target in view, :func:`offline.start_frames`), so that the strip
+    shows whether the dream moves the target as the actions do. None if no episode is
+    long enough."""
+    eps, first, counts = np.unique(rec.frame_episode, return_index=True, return_counts=True)
+    length = dict(zip(eps.tolist(), counts.tolist()))
     if episode is not None:
         if episode not in length:
             raise ValueError(f"{rec.root}: no episode {episode} (it holds {len(length)} episodes, "
@@ -32,14 +34,13 @@ def pick_episode(rec: data.Recording, steps: int, rng: np.random.Generator, epis
             raise ValueError(f"{rec.root}: episode {episode} has {length[episode]} frames; "
                              f"{steps} steps need {steps + 1}")
         return episode
-    long = [e for e, n in length.items() if n > steps]
-    radii = rec.manifest.get("world", {}).get("target_radii_m")
-    if rec.poses is not None and radii:
-        first = {e: int(np.flatnonzero(rec.frame_episode == e)[0]) for e in long}
-        in_view = [e for e, f in first.items() if rec.target_id[f] >= 0 and not np.isnan(rec.target_xy[f]).any()
-                   and good_start(rec.poses[f], rec.target_xy[f], radii[rec.target_id[f]])]
-        long = in_view or long
-    return int(rng.choice(long)) if long else None
+    long = counts > steps
+    try:
+        in_view = long & np.isin(first, offline.start_frames(rec))
+    except StageError:  # no poses, targets or target sizes: any long episode will do
+        in_view = long
+    chosen = eps[in_view] if in_view.any() else eps[long]
+    return int(rng.choice(chosen)) if len(chosen) else None
 
 
 def dream_picture(model, params, rec: data.Recording, steps: int = 10, rows: int = 3, seed: int = 0,
