@@ -68,6 +68,10 @@ def test_evaluate_model_and_dream_on_a_trained_run(tiny_run, tmp_path, capsys):
     m = json.load(open(out))
     assert m["D1"] > 0 and m["D2"] > 0 and 0 < m["recon_mse"] < 1 and m["evaluated_on"] == "the run's validation episodes"
     assert "plans" not in m
+    views = m["dream_views"]  # 6-step episodes: windows of 1, 2 and 4 pairs
+    assert list(views) == ["1", "2", "4"] and "dreamed views" in printed and "whole view" in printed
+    for r in views.values():
+        assert 0 < r["recon"] < 1 and 0 < r["dream"] < 1 and 0 < r["mean"] < 1 and r["windows"] > 0
     png = str(tmp_path / "dreams.png")
     assert main(["dream", "--model", tiny_run, "--out", png, "--steps", "4", "--rows", "2"]) == 0
     img = cv2.imread(png)

@@ -102,6 +102,21 @@ def cmd_evaluate_model(args):
         v = m[k]
         print(f"{k:>15}: {'n/a' if v is None else f'{v:.4f}'}")
     print(f"{'':>15}  ({m['pairs']} pairs, {m['goal_frames']} goal frames, {which} of {root})")
+    views = metrics.dream_views(model, params, held, seed=args.seed)
+    if views is not None:
+        m["dream_views"] = views
+        print(f"{'dreamed views':>15}: per-pixel MSE against the real view k steps ahead, dreamed open loop from "
+              f"Enc(I_t) with the recorded actions ({views['1']['windows']} windows); 'followed' is the share "
+              f"of the change of view the dream draws (1: as re-encoding the real view, 0: as not moving)")
+        for part, title in (("all", "whole view"), ("target", "target pixels")):
+            rows = [(k, v if part == "all" else v.get("target")) for k, v in views.items()]
+            if any(r is None for _, r in rows):
+                continue
+            print(f"{title:>15}: {'k':>2} {'dream':>7} {'still':>7} {'mean':>7} {'recon':>7} {'followed':>8}")
+            for k, r in rows:
+                followed = "n/a" if r["followed"] is None else f"{r['followed']:.2f}"
+                print(f"{'':>15}  {k:>2} {r['dream']:7.4f} {r['still']:7.4f} {r['mean']:7.4f} {r['recon']:7.4f} "
+                      f"{followed:>8}")
     if args.smoothness:
         m["pose_sensitivity"] = metrics.pose_sensitivity(model, params, args.smoothness, args.seed)
         for name, r in m["pose_sensitivity"].items():

@@ -7,6 +7,8 @@ with s = Enc(I) = mu. D1 is taken as a ratio of means: the per-pair ratio explod
 on pairs where the robot barely moved (a contact, tiny rotations), and the mean of
 such ratios says more about those few pairs than about the model. Plus the reconstruction error (per-pixel MSE in [0, 1] units)
 and the goal detector's precision and recall on the held-out frames (H(s) > 0.5).
+:func:`dream_views` (beyond the paper) scores the decoded dream against the real views
+k steps ahead, next to a dream that does not move and one faded to the mean view.
 :func:`pose_sensitivity` (``evaluate-model --smoothness``) measures, in the office,
 how far small moves carry the state and how well f predicts each.
 """
@@ -82,6 +84,95 @@ def held_out(rec: data.Recording, cfg, run_config: dict) -> tuple[data.Recording
     if os.path.abspath(rec.root) == os.path.abspath(cfg.data) and run_config.get("val_episodes"):
         return rec.subset(run_config["val_episodes"]), "the run's validation episodes"
     return rec, "all episodes"
+
+
+DREAM_STEPS = (1, 2, 4, 8)
+
+
+def dream_views(model: DreamingModel, params, rec: data.Recording, steps=DREAM_STEPS, max_windows: int = 512,
+                batch: int = 64, seed: int = 0) -> dict | None:
+    """How the decoded dream follows the real views (beyond the paper; the dream
+    pictures in numbers). From s = Enc(I_t) at the start of up to ``max_windows``
+    windows of max(steps) recorded pairs (drawn with ``seed``), the dream steps open
+    loop with the recorded actions, s_k = f(s_k-1, a_t+k-1), and for each k in ``steps``
+    the per-pixel MSE (RGB in [0, 1]) against the real I_t+k of
+
+        dream: Dec(s_k);   still: Dec(s), a dream that does not move;
+        mean:  the mean frame of ``rec``, a dream faded to the mean view;
+        recon: Dec(Enc(I_t+k)), what a perfect transition would draw.
+
+    ``followed`` = (still - dream) / (still - recon): the share of the change of view
+    the dream draws (1 as good as re-encoding the real view, 0 no better than not
+    moving). With segmentation masks, ``target`` holds the same four errors on the
+    target's pixels of I_t+k alone (windows where it is in view): does the dream draw
+    the target where the actions put it? Returns {k: {...}} with string keys for the k
+    that fit in the episodes, or None without a decoder or a pair. tsd decodes each
+    window with its target's decoder."""
+    steps = tuple(k for k in steps if len(rec.window_pairs(k)))  # those the episodes are long enough for
+    if model.decoder is None or not steps:
+        return None
+    horizon = max(steps)
+    starts = rec.window_pairs(horizon)
+    if len(starts) > max_windows:
+        starts = np.sort(np.random.default_rng(seed).choice(starts, max_windows, replace=False))
+    mean = jnp.asarray(rec.images[..., :3].astype(np.float32).mean(axis=0) / 255.0)
+    names = rec.manifest.get("segmentation_classes") or []
+    seg = rec.segmentation if rec.segmentation is not None and "target" in names else None
+    ks = np.asarray(steps) - 1
+
+    def errors(p, i0, acts, real, weight, target):
+        """(4, B, len(steps)) summed weighted squared errors and (B, len(steps)) weights."""
+        s = model.state(p, i0)
+        dreamed = []
+        for j in range(horizon):
+            s = model.step(p, s, acts[:, j])
+            dreamed.append(s)
+        dreamed = jnp.stack(dreamed, axis=1)[:, ks]  # (B, K, *state)
+        b, k = dreamed.shape[:2]
+        x = real[:, ks, ..., :3].astype(jnp.float32) / 255.0  # (B, K, S, S, 3)
+        flat = lambda v: v.reshape(b * k, *v.shape[2:])
+        draw = lambda st: model.decode(p, st, target).reshape(x.shape)
+        still = jnp.broadcast_to(model.decode(p, model.state(p, i0), target)[:, None], x.shape)
+        views = (draw(flat(dreamed)), still, jnp.broadcast_to(mean, x.shape),
+                 draw(model.state(p, flat(real[:, ks]))))
+        w = weight[:, ks, :, :, None]
+        return jnp.stack([jnp.sum(w * (v - x) ** 2, axis=(2, 3, 4)) for v in views]), 3 * jnp.sum(w, axis=(2, 3, 4))
+
+    fn = jax.jit(errors)
+    tsd = model.cfg.variant == "tsd"
+    target_of = rec.target_id[rec.pair_frame[starts]] if tsd else np.zeros(len(starts), np.int64)
+    sums = {"all": [], "target": []}
+    weights = {"all": [], "target": []}
+    for t in np.unique(target_of):
+        group = starts[target_of == t]
+        for i in range(0, len(group), batch):
+            f = rec.pair_frame[group[i : i + batch]]
+            frames = f[:, None] + 1 + np.arange(horizon)
+            acts = rec.actions[group[i : i + batch, None] + np.arange(horizon)]
+            masks = {"all": np.ones(frames.shape + rec.image_size, np.float32)}
+            if seg is not None:
+                masks["target"] = (seg[frames] == names.index("target")).astype(np.float32)
+            for name, m in masks.items():
+                e, w = fn(params, rec.images[f], acts, rec.images[frames], m, int(t))
+                sums[name].append(np.asarray(e))
+                weights[name].append(np.asarray(w))
+    out = {}
+    for n, k in enumerate(steps):
+        row = {}
+        for name in sums:
+            if not sums[name]:
+                continue
+            e = np.concatenate(sums[name], axis=1)[:, :, n].sum(axis=1)
+            w = np.concatenate(weights[name])[:, n]
+            if w.sum() == 0:
+                continue
+            dream, still, mean_view, recon = (e / w.sum()).tolist()
+            gap = still - recon
+            row[name] = {"dream": dream, "still": still, "mean": mean_view, "recon": recon,
+                         "followed": (still - dream) / gap if gap > 0 else None,
+                         "windows": int((w > 0).sum())}
+        out[str(k)] = {**row.pop("all"), **({"target": row["target"]} if "target" in row else {})}
+    return out
 
 
 POSE_MOVES = (("still", (0.0, 0.0, 0.0)), ("drive 1 cm", (0.0, 1.0, 0.0)), ("drive 5 cm", (0.0, 5.0, 0.0)),
