@@ -79,8 +79,9 @@ def dream_picture(model, params, rec: data.Recording, steps: int = 10, rows: int
         acts_txt = [""] + [f"{a[0]:.0f},{a[1]:.0f},{a[2]:.0f}" for a in rec.actions[pairs]]
         sections.append(draw.title(draw.frame_strip(real, labels=acts_txt, highlight=rec.goal[idx]),
                                    f"real episode {e} (actions d_alpha,d_v,d_omega)"))
-        sections.append(draw.title(draw.frame_strip(dreamed, labels=[f"t={i}" for i in range(len(idx))]),
-                                   "dreamed from the same first image and actions"))
+        mse = np.mean((dreamed / 255.0 - real[..., :3] / 255.0) ** 2, axis=(1, 2, 3))
+        sections.append(draw.title(draw.frame_strip(dreamed, labels=[f"t={i} MSE {m:.4f}" for i, m in enumerate(mse)]),
+                                   "dreamed from the same first image and actions (MSE against the real view above)"))
         if tsd:
             every = _to_uint8(model.decode_all_targets(params, s0)[:, 0])
             frames = np.concatenate([real[:1], every])
