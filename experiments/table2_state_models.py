@@ -6,8 +6,9 @@
 Records the 5,000-action recording if it is missing, trains each variant and seed in
 its own process (structural choices are separate processes; run folders
 ``<runs>/<variant>_seed<N>``), evaluates it on the held-out episodes and prints the
-table, with the mean and the spread over seeds when there are several; everything
-lands in ``--runs`` (``table2.json``, updated per variant).
+table, with the mean and the spread over seeds when there are several, and beside it
+how much of the change of view the decoded dream draws at its longest horizon
+("followed" of evaluate-model's dreamed views); everything lands in ``--runs`` (``table2.json``, updated per variant).
 Finished runs are kept and reused, interrupted ones resumed. Standard-ImageNet needs a
 pretrained extractor file: ``--variants imagenet --set model.features=PATH.npz``.
 """
@@ -42,14 +43,16 @@ def main(argv=None):
     rows = {}
     for v in args.variants.split(","):
         rows[v] = [train_and_evaluate(args, v, seed) for seed in seeds]
-    print(f"\n{'model':<16} {'D1':>13} {'D2':>13} {'recon':>7} {'goal P':>7} {'goal R':>7}   paper D1, D2"
+    print(f"\n{'model':<16} {'D1':>13} {'D2':>13} {'recon':>7} {'goal P':>7} {'goal R':>7} {'followed':>13}"
+          f"   paper D1, D2"
           f"   ({len(seeds)} seed{'s' * (len(seeds) > 1)}: mean +- std)")
     for v, ms in rows.items():
         def f(key, width=13):
             x = np.array([np.nan if m[key] is None else m[key] for m in ms], float)
             text = "n/a" if np.isnan(x).all() else f"{x.mean():.3f}" + (f" +- {x.std():.3f}" if len(x) > 1 else "")
             return f"{text:>{width}}"
-        print(f"{v:<16} {f('D1')} {f('D2')} {f('recon_mse', 7)} {f('goal_precision', 7)} {f('goal_recall', 7)}   "
+        print(f"{v:<16} {f('D1')} {f('D2')} {f('recon_mse', 7)} {f('goal_precision', 7)} {f('goal_recall', 7)} "
+              f"{f('followed')}   "
               f"{PAPER[v][0]:.2f}, {PAPER[v][1]:.3f}")
     path = os.path.join(args.runs, "table2.json")
     table = json.load(open(path)) if os.path.exists(path) else {}
@@ -70,7 +73,9 @@ def train_and_evaluate(args, variant: str, seed: int) -> dict:
                                                       *args.overrides]))
     metrics = os.path.join(out, "eval.json")
     run("evaluate-model", "--model", out, "--json", metrics)
-    return {"seed": seed, **json.load(open(metrics))}
+    m = json.load(open(metrics))
+    views = m.get("dream_views")  # None without a decoder
+    return {"seed": seed, **m, "followed": views[max(views, key=int)]["followed"] if views else None}
 
 
 if __name__ == "__main__":

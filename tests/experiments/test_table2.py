@@ -19,6 +19,8 @@ def test_table2_trains_each_seed_and_reports_the_spread(tiny_recording, tmp_path
     rows = table["conv"]
     assert [r["seed"] for r in rows] == [0, 1]
     assert rows[0]["D2"] != rows[1]["D2"]  # two trainings, not one reported twice
+    views = rows[0]["dream_views"]  # the dream's share of the change of view at its longest horizon
+    assert rows[0]["followed"] == views[max(views, key=int)]["followed"] is not None
     for seed in (0, 1):
         cfg = json.load(open(os.path.join(runs, f"conv_seed{seed}", "config.json")))["config"]
         assert cfg["seed"] == seed and cfg["train"]["epochs"] == 1
