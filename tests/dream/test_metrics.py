@@ -116,6 +116,8 @@ def test_dream_views_by_hand():
         t = z["target"]
         assert t["windows"] == seen.sum() > 0
         assert t["dream"] == pytest.approx(np.mean((level[f] - level[f + k])[seen] ** 2), rel=1e-5)
+        assert t["mean"] == pytest.approx(np.mean((mean - level[f + k])[seen] ** 2), rel=1e-5)
+        assert exact[str(k)]["target"]["dream"] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_dream_views_subsamples_and_skips():

@@ -120,8 +120,9 @@ def dream_views(model: DreamingModel, params, rec: data.Recording, steps=DREAM_S
     seg = rec.segmentation if rec.segmentation is not None and "target" in names else None
     ks = np.asarray(steps) - 1
 
-    def errors(p, i0, acts, real, weight, target):
-        """(4, B, len(steps)) summed weighted squared errors and (B, len(steps)) weights."""
+    def errors(p, i0, acts, real, weights, target):
+        """Per mask of ``weights`` (M, B, horizon, S, S): the four views' summed weighted
+        squared errors (M, 4, B, len(steps)) and the weights' sums (M, B, len(steps))."""
         s = model.state(p, i0)
         dreamed = []
         for j in range(horizon):
@@ -133,47 +134,43 @@ def dream_views(model: DreamingModel, params, rec: data.Recording, steps=DREAM_S
         flat = lambda v: v.reshape(b * k, *v.shape[2:])
         draw = lambda st: model.decode(p, st, target).reshape(x.shape)
         still = jnp.broadcast_to(model.decode(p, model.state(p, i0), target)[:, None], x.shape)
-        views = (draw(flat(dreamed)), still, jnp.broadcast_to(mean, x.shape),
-                 draw(model.state(p, flat(real[:, ks]))))
-        w = weight[:, ks, :, :, None]
-        return jnp.stack([jnp.sum(w * (v - x) ** 2, axis=(2, 3, 4)) for v in views]), 3 * jnp.sum(w, axis=(2, 3, 4))
+        views = jnp.stack([draw(flat(dreamed)), still, jnp.broadcast_to(mean, x.shape),
+                           draw(model.state(p, flat(real[:, ks])))])  # (4, B, K, S, S, 3)
+        w = weights[:, :, ks, :, :, None]  # (M, B, K, S, S, 1)
+        sse = jnp.sum(w[:, None] * (views - x)[None] ** 2, axis=(4, 5, 6))
+        return sse, 3 * jnp.sum(w, axis=(3, 4, 5))
 
     fn = jax.jit(errors)
     tsd = model.cfg.variant == "tsd"
     target_of = rec.target_id[rec.pair_frame[starts]] if tsd else np.zeros(len(starts), np.int64)
-    sums = {"all": [], "target": []}
-    weights = {"all": [], "target": []}
+    parts = ("all",) if seg is None else ("all", "target")
+    sums, weights = [], []
     for t in np.unique(target_of):
         group = starts[target_of == t]
         for i in range(0, len(group), batch):
             f = rec.pair_frame[group[i : i + batch]]
             frames = f[:, None] + 1 + np.arange(horizon)
             acts = rec.actions[group[i : i + batch, None] + np.arange(horizon)]
-            masks = {"all": np.ones(frames.shape + rec.image_size, np.float32)}
+            masks = [np.ones(frames.shape + rec.image_size, np.float32)]
             if seg is not None:
-                masks["target"] = (seg[frames] == names.index("target")).astype(np.float32)
-            for name, m in masks.items():
-                e, w = fn(params, rec.images[f], acts, rec.images[frames], m, int(t))
-                sums[name].append(np.asarray(e))
-                weights[name].append(np.asarray(w))
+                masks.append((seg[frames] == names.index("target")).astype(np.float32))
+            e, w = fn(params, rec.images[f], acts, rec.images[frames], np.stack(masks), int(t))
+            sums.append(np.asarray(e))
+            weights.append(np.asarray(w))
+    sums, weights = np.concatenate(sums, axis=2), np.concatenate(weights, axis=1)  # (M, 4, N, K), (M, N, K)
     out = {}
     for n, k in enumerate(steps):
         row = {}
-        for name in sums:
-            if not sums[name]:
-                continue
-            e = np.concatenate(sums[name], axis=1)[:, :, n].sum(axis=1)
-            w = np.concatenate(weights[name])[:, n]
+        for m, name in enumerate(parts):
+            w = weights[m, :, n]
             if w.sum() == 0:
                 continue
-            dream, still, mean_view, recon = (e / w.sum()).tolist()
+            dream, still, mean_view, recon = (sums[m, :, :, n].sum(axis=1) / w.sum()).tolist()
             gap = still - recon
             row[name] = {"dream": dream, "still": still, "mean": mean_view, "recon": recon,
-                         "followed": (still - dream) / gap if gap > 0 else None,
-                         "windows": int((w > 0).sum())}
-        out[str(k)] = {**row.pop("all"), **({"target": row["target"]} if "target" in row else {})}
+                         "followed": (still - dream) / gap if gap > 0 else None, "windows": int((w > 0).sum())}
+        out[str(k)] = {**row.pop("all"), **row}
     return out
-
 
 POSE_MOVES = (("still", (0.0, 0.0, 0.0)), ("drive 1 cm", (0.0, 1.0, 0.0)), ("drive 5 cm", (0.0, 5.0, 0.0)),
               ("drive 20 cm", (0.0, 20.0, 0.0)), ("turn 1 deg", (1.0, 0.0, 0.0)),
