@@ -120,23 +120,21 @@ def dream_views(model: DreamingModel, params, rec: data.Recording, steps=DREAM_S
     seg = rec.segmentation if rec.segmentation is not None and "target" in names else None
     ks = np.asarray(steps) - 1
 
-    def errors(p, i0, acts, real, weights, target):
-        """Per mask of ``weights`` (M, B, horizon, S, S): the four views' summed weighted
-        squared errors (M, 4, B, len(steps)) and the weights' sums (M, B, len(steps))."""
-        s = model.state(p, i0)
-        dreamed = []
-        for j in range(horizon):
-            s = model.step(p, s, acts[:, j])
-            dreamed.append(s)
-        dreamed = jnp.stack(dreamed, axis=1)[:, ks]  # (B, K, *state)
+    def errors(p, i0, acts, real, masks, target):
+        """Per pixel mask, the whole view's and each of ``masks`` (M-1, B, horizon, S, S):
+        the four views' summed weighted squared errors (M, 4, B, len(steps)) and the
+        weights' sums (M, B, len(steps))."""
+        s0 = model.state(p, i0)
+        step = lambda s, a: (model.step(p, s, a),) * 2
+        dreamed = jnp.swapaxes(jax.lax.scan(step, s0, jnp.swapaxes(acts, 0, 1))[1], 0, 1)[:, ks]  # (B, K, *state)
         b, k = dreamed.shape[:2]
         x = real[:, ks, ..., :3].astype(jnp.float32) / 255.0  # (B, K, S, S, 3)
         flat = lambda v: v.reshape(b * k, *v.shape[2:])
         draw = lambda st: model.decode(p, st, target).reshape(x.shape)
-        still = jnp.broadcast_to(model.decode(p, model.state(p, i0), target)[:, None], x.shape)
+        still = jnp.broadcast_to(model.decode(p, s0, target)[:, None], x.shape)
         views = jnp.stack([draw(flat(dreamed)), still, jnp.broadcast_to(mean, x.shape),
                            draw(model.state(p, flat(real[:, ks])))])  # (4, B, K, S, S, 3)
-        w = weights[:, :, ks, :, :, None]  # (M, B, K, S, S, 1)
+        w = jnp.concatenate([jnp.ones((1,) + x.shape[:-1]), masks[:, :, ks]])[..., None]  # (M, B, K, S, S, 1)
         sse = jnp.sum(w[:, None] * (views - x)[None] ** 2, axis=(4, 5, 6))
         return sse, 3 * jnp.sum(w, axis=(3, 4, 5))
 
@@ -151,10 +149,10 @@ def dream_views(model: DreamingModel, params, rec: data.Recording, steps=DREAM_S
             f = rec.pair_frame[group[i : i + batch]]
             frames = f[:, None] + 1 + np.arange(horizon)
             acts = rec.actions[group[i : i + batch, None] + np.arange(horizon)]
-            masks = [np.ones(frames.shape + rec.image_size, np.float32)]
+            masks = np.zeros((0,) + frames.shape + rec.image_size, np.float32)
             if seg is not None:
-                masks.append((seg[frames] == names.index("target")).astype(np.float32))
-            e, w = fn(params, rec.images[f], acts, rec.images[frames], np.stack(masks), int(t))
+                masks = (seg[frames] == names.index("target"))[None].astype(np.float32)
+            e, w = fn(params, rec.images[f], acts, rec.images[frames], masks, int(t))
             sums.append(np.asarray(e))
             weights.append(np.asarray(w))
     sums, weights = np.concatenate(sums, axis=2), np.concatenate(weights, axis=1)  # (M, 4, N, K), (M, N, K)
