@@ -5,11 +5,7 @@ checkpoints and exports match Appendix A, but XLA:CPU runs ``lax.conv`` at these
 far below its FLOP rate, so each layer computes the same maths as one matmul:
 
 * 1x1 conv: a per-position matmul;
-* kxk conv (VALID or SAME, any stride): im2col from k*k slices, then one dot; a stride-s
-  conv whose kernel size is a multiple of s is first made a stride-1 conv on
-  space-to-depth blocks (:func:`space_to_depth`), so that the slices are contiguous
-  (the encoder's first layer, 64x64x3 -> 31x31x32: 9 against 32 ms, forward and
-  backward at batch 64);
+* kxk conv (VALID or SAME, any stride): im2col from k*k strided slices, then one dot;
 * 3x3 SAME conv on a grid of at most 2x2: exactly one dense map (H*W*Cin -> H*W*Cout);
 * 4x4 stride-2 transposed conv (output twice the input): one dot giving every tap's
   contribution, then col2im (four phases of shifted adds, interleaved). Measured here
@@ -59,29 +55,9 @@ def conv2d(x, kernel, stride: int = 1, padding: str = "VALID"):
     ho, wo = (h - kh) // stride + 1, (w - kw) // stride + 1
     if ho == 1 and wo == 1 and h == kh and w == kw:
         return (x.reshape(b, kh * kw * cin) @ kernel.reshape(kh * kw * cin, cout)).reshape(b, 1, 1, cout)
-    if stride > 1 and kh % stride == 0 and kw % stride == 0:
-        x, kernel = space_to_depth(x, kernel, stride, ho, wo)
-        (kh, kw, cin), stride = kernel.shape[:3], 1
     cols = [x[:, i : i + stride * (ho - 1) + 1 : stride, j : j + stride * (wo - 1) + 1 : stride, :]
             for i in range(kh) for j in range(kw)]
     return jnp.concatenate(cols, axis=-1) @ kernel.reshape(kh * kw * cin, cout)
-
-
-def space_to_depth(x, kernel, s: int, ho: int, wo: int):
-    """A VALID stride-s conv as a stride-1 conv: x (B, H, W, C) -> (B, H', W', s*s*C),
-    each s x s block of pixels stacked on the channels (in block-row, block-column,
-    channel order), and kernel (kh, kw, C, O) -> (kh/s, kw/s, s*s*C, O) to match.
-
-    out[y, x] = sum_{i, j} x[s y + i, s x + j] k[i, j] with i = s p + u, j = s q + v is
-    sum_{p, q} blocks[y + p, x + q][u, v] k[s p + u, s q + v]: the same sum with contiguous
-    windows. Rows past the last window, unread by the conv, are dropped first.
-    """
-    kh, kw, c, o = kernel.shape
-    b = x.shape[0]
-    nh, nw = ho + kh // s - 1, wo + kw // s - 1
-    x = x[:, : s * nh, : s * nw].reshape(b, nh, s, nw, s, c).transpose(0, 1, 3, 2, 4, 5)
-    kernel = kernel.reshape(kh // s, s, kw // s, s, c, o).transpose(0, 2, 1, 3, 4, 5)
-    return x.reshape(b, nh, nw, s * s * c), kernel.reshape(kh // s, kw // s, s * s * c, o)
 
 
 def dense_same_matrix(kernel, h: int, w: int):
