@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dreamjax import data
-from dreamjax.model.dreaming import DreamingModel
+from dreamjax.model.dreaming import DreamingModel, to_float_image
 
 
 def _l1(x, y):
@@ -37,7 +37,7 @@ def pair_distances(model: DreamingModel, params, batch, target=None):
     s_t, s_t1 = model.state(params, i_t), model.state(params, i_t1)
     f = model.step(params, s_t, a_t)
     if model.decoder is not None:
-        x = i_t1.astype(jnp.float32) / 255.0
+        x = to_float_image(i_t1)
         mse = jnp.mean((model.decode(params, s_t1, target) - x) ** 2, axis=(1, 2, 3))
     else:
         mse = jnp.full(i_t.shape[:1], jnp.nan)
@@ -128,7 +128,7 @@ def dream_views(model: DreamingModel, params, rec: data.Recording, steps=DREAM_S
         step = lambda s, a: (model.step(p, s, a),) * 2
         dreamed = jnp.swapaxes(jax.lax.scan(step, s0, jnp.swapaxes(acts, 0, 1))[1], 0, 1)[:, ks]  # (B, K, *state)
         b, k = dreamed.shape[:2]
-        x = real[:, ks, ..., :3].astype(jnp.float32) / 255.0  # (B, K, S, S, 3)
+        x = to_float_image(real[:, ks, ..., :3])  # (B, K, S, S, 3)
         flat = lambda v: v.reshape(b * k, *v.shape[2:])
         draw = lambda st: model.decode(p, st, target).reshape(x.shape)
         still = jnp.broadcast_to(model.decode(p, s0, target)[:, None], x.shape)
@@ -149,8 +149,9 @@ def dream_views(model: DreamingModel, params, rec: data.Recording, steps=DREAM_S
             f = rec.pair_frame[group[i : i + batch]]
             frames = f[:, None] + 1 + np.arange(horizon)
             acts = rec.actions[group[i : i + batch, None] + np.arange(horizon)]
-            masks = np.zeros((0,) + frames.shape + rec.image_size, np.float32)
-            if seg is not None:
+            if seg is None:
+                masks = np.zeros((0,) + frames.shape + rec.image_size, np.float32)
+            else:
                 masks = (seg[frames] == names.index("target"))[None].astype(np.float32)
             e, w = fn(params, rec.images[f], acts, rec.images[frames], masks, int(t))
             sums.append(np.asarray(e))
@@ -169,6 +170,7 @@ def dream_views(model: DreamingModel, params, rec: data.Recording, steps=DREAM_S
                          "followed": (still - dream) / gap if gap > 0 else None, "windows": int((w > 0).sum())}
         out[str(k)] = {**row.pop("all"), **row}
     return out
+
 
 POSE_MOVES = (("still", (0.0, 0.0, 0.0)), ("drive 1 cm", (0.0, 1.0, 0.0)), ("drive 5 cm", (0.0, 5.0, 0.0)),
               ("drive 20 cm", (0.0, 20.0, 0.0)), ("turn 1 deg", (1.0, 0.0, 0.0)),
