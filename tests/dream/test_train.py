@@ -488,6 +488,43 @@ def test_mirror_trains_on_reflected_windows_only_when_asked(tiny_recording, tmp_
     assert np.isfinite(runs["true"]["loss"]) and runs["true"]["loss"] != runs["false"]["loss"]
 
 
+def test_shift_translates_each_window_as_one(seg_recording):
+    """train.shift: every image of a window (and its target mask) is the edge-padded
+    original cut at one offset, found here by search; actions and labels stay."""
+    rec = train.with_target_mask(train.data.load(seg_recording))
+    batch = rec.pairs(rec.window_pairs(3), k=3)
+    out = train.shift_batch(make_key(5), batch, 2)
+    for x, y in zip(out, train.shift_batch(make_key(5), batch, 2)):
+        np.testing.assert_array_equal(x, y)  # the key fixes the offsets
+    for j in (1, 3, 4, 6):
+        np.testing.assert_array_equal(out[j], batch[j])
+    offsets = set()
+    for b in range(len(batch[1])):
+        padded = [np.pad(batch[j][b], [(0, 0)] * (batch[j][b].ndim - 3) + [(2, 2), (2, 2), (0, 0)], mode="edge")
+                  for j in (0, 2, 5)]
+        cut = lambda p, dy, dx: p[..., dy : dy + p.shape[-3] - 4, dx : dx + p.shape[-2] - 4, :]
+        found = [(dy, dx) for dy in range(5) for dx in range(5)
+                 if all(np.array_equal(cut(p, dy, dx), out[j][b]) for p, j in zip(padded, (0, 2, 5)))]
+        assert found, f"window {b} is not one shift of its images"
+        offsets.add(found[0])
+    assert len(offsets) > 3
+
+
+def test_shift_trains_on_shifted_windows_and_checks_its_range(tiny_recording, tmp_path):
+    rec = train.data.load(tiny_recording)
+    for bad in ("train.shift=-1", f"train.shift={rec.image_size[0] // 2}"):
+        with pytest.raises(train.TrainingError, match="train.shift"):
+            train.prepare(tiny_cfg(tiny_recording, bad), rec)
+    with pytest.raises(train.TrainingError, match="target_pos_weight"):
+        train.prepare(tiny_cfg(tiny_recording, "train.shift=2", "train.target_pos_weight=1"), rec)
+    losses = {}
+    for n in (0, 2):
+        run = str(tmp_path / str(n))
+        train.train(run, tiny_cfg(tiny_recording, "train.epochs=1", f"train.shift={n}"), progress=False)
+        losses[n] = json.load(open(os.path.join(run, "metrics.json")))["epochs"][0]["train"]["loss"]
+    assert np.isfinite(losses[2]) and losses[2] != losses[0]
+
+
 def test_still_weight_trains_the_transition_to_hold_the_state_under_no_motion(trained, tiny_recording):
     """train.still_weight w adds w ||f(s, 0) - s||^2 on encoded states, which trains f alone."""
     model, params, saved = train.load_run(trained)

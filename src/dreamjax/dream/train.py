@@ -83,6 +83,7 @@ class TrainConfig:
     target_pos_weight: float = 0.0  # w > 0: train P, the target's position from encoded and dreamed states (beyond)
     target_view_weight: float = 0.0  # w > 0: P also tells whether the target is in view, on every frame (beyond)
     mirror: bool = False  # True: reflect a random half of each training batch left-right (beyond the paper)
+    shift: int = 0  # n > 0: translate each training window by up to n pixels along each axis (beyond the paper)
     still_weight: float = 0.0  # w > 0: f(s, no motion) = s, w ||f(s, 0) - s||^2 on encoded states (beyond the paper)
     compose_weight: float = 0.0  # w > 0: f(s_t, a_t then a_t+1) = Enc(I_t+2), pose input (beyond the paper)
     transition_epochs: int = 0  # n > 0: n more epochs after ``epochs`` fitting f alone to the states (beyond)
@@ -346,6 +347,27 @@ def mirror_batch(key, batch, rel=None):
     return out, (None if rel is None else move(rel, MIRROR_REL))
 
 
+IMAGE_ENTRIES = (0, 2, 5)  # the image fields of a batch from ``Recording.pairs`` (k = 1: only 0 and 2)
+
+
+def shift_batch(key, batch, shift: int):
+    """``train.shift`` (beyond the paper; the random-shift augmentation of DrQ, Kostrikov
+    et al. 2021): each window of ``batch`` is translated by (dy, dx), each uniform in
+    [-shift, shift] and drawn from ``key``, the same for all its images (..., S, S, C),
+    the edge pixels repeated into the gap. Actions and labels stay: against 5,000
+    recorded frames the model then sees the targets and walls at more places in the
+    view. Target masks (a fourth channel) move with their image."""
+    off = jax.random.randint(key, (batch[1].shape[0], 2), 0, 2 * shift + 1)
+
+    def move(x):
+        lead = x.ndim - 3  # the batch axis and a window axis, if any
+        padded = jnp.pad(x, [(0, 0)] * lead + [(shift, shift), (shift, shift), (0, 0)], mode="edge")
+        return jax.vmap(lambda xi, o: jax.lax.dynamic_slice(xi, (0,) * (lead - 1) + (o[0], o[1], 0), xi.shape[:-3]
+                                                           + x.shape[-3:]))(padded, off)
+
+    return tuple(move(x) if i in IMAGE_ENTRIES else x for i, x in enumerate(batch))
+
+
 def make_optimizer(tc: TrainConfig, steps_per_epoch: int):
     """Adam with lr x lr_decay every lr_decay_every epochs (Appendix A), after clipping
     the gradient's global norm to ``clip_norm`` when that is > 0."""
@@ -376,6 +398,8 @@ def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
     def train_step(params, opt_state, key, batch, pos_weight, target, member_w=None, rel=None, frozen=False):
         if tc.mirror:
             batch, rel = mirror_batch(jax.random.fold_in(key, 1), batch, rel)
+        if tc.shift:
+            batch = shift_batch(jax.random.fold_in(key, 2), batch, tc.shift)
 
         def loss(p):
             total, named = joint_loss(model, tc, transition_only(p, params) if frozen else p, key, batch,
@@ -569,6 +593,10 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
         raise TrainingError(f"train.compose_weight must be >= 0 and needs train.rollout_steps >= 2, "
                             f"model.action_input=pose and a variant other than e2c; got {cfg.train.compose_weight} "
                             f"with {cfg.train.rollout_steps}, {cfg.model.action_input!r}, {cfg.model.variant!r}")
+    if not 0 <= cfg.train.shift < size[0] // 2 or (cfg.train.shift and cfg.train.target_pos_weight):
+        raise TrainingError(f"train.shift must be in [0, {size[0] // 2}) pixels for {size[0]}x{size[0]} frames "
+                            f"and leaves P's target positions where they were, so it cannot go with "
+                            f"train.target_pos_weight > 0; got {cfg.train.shift} with {cfg.train.target_pos_weight}")
     if cfg.train.target_pos_weight < 0:
         raise TrainingError(f"train.target_pos_weight must be >= 0, got {cfg.train.target_pos_weight}")
     if cfg.train.target_view_weight < 0 or (cfg.train.target_view_weight and not cfg.train.target_pos_weight):
