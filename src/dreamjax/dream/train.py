@@ -362,8 +362,8 @@ def shift_batch(key, batch, shift: int):
     def move(x):
         lead = x.ndim - 3  # the batch axis and a window axis, if any
         padded = jnp.pad(x, [(0, 0)] * lead + [(shift, shift), (shift, shift), (0, 0)], mode="edge")
-        return jax.vmap(lambda xi, o: jax.lax.dynamic_slice(xi, (0,) * (lead - 1) + (o[0], o[1], 0), xi.shape[:-3]
-                                                           + x.shape[-3:]))(padded, off)
+        cut = lambda xi, o: jax.lax.dynamic_slice(xi, (0,) * (lead - 1) + (o[0], o[1], 0), x.shape[1:])
+        return jax.vmap(cut)(padded, off)
 
     return tuple(move(x) if i in IMAGE_ENTRIES else x for i, x in enumerate(batch))
 
