@@ -321,6 +321,10 @@ MIRROR_ACTION = np.array([-1.0, 1.0, -1.0], np.float32)  # (d_alpha, d_v, d_omeg
 MIRROR_REL = np.array([1.0, -1.0, 1.0], np.float32)  # P's (forward, left, in view) in the reflected world
 
 
+IMAGE_ENTRIES = (0, 2, 5)  # the image fields of a batch from ``Recording.pairs`` (k = 1: only 0 and 2)
+ACTION_ENTRIES = (1, 4)  # its action fields (k = 1: only 1)
+
+
 def mirror_batch(key, batch, rel=None):
     """``train.mirror`` (beyond the paper; the flip augmentation of driving
     networks, Bojarski et al. 2016): each window of ``batch`` is reflected about the
@@ -341,13 +345,8 @@ def mirror_batch(key, batch, rel=None):
     def move(a, sign=MIRROR_ACTION):
         return reflect(a, a * sign)
 
-    out = (image(batch[0]), move(batch[1]), image(batch[2]), batch[3])
-    if len(batch) > 4:
-        out = out + (move(batch[4]), image(batch[5]), batch[6])
+    out = tuple(image(x) if i in IMAGE_ENTRIES else move(x) if i in ACTION_ENTRIES else x for i, x in enumerate(batch))
     return out, (None if rel is None else move(rel, MIRROR_REL))
-
-
-IMAGE_ENTRIES = (0, 2, 5)  # the image fields of a batch from ``Recording.pairs`` (k = 1: only 0 and 2)
 
 
 def shift_batch(key, batch, shift: int):
