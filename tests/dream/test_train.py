@@ -10,7 +10,7 @@ import pytest
 
 from dreamjax import config as C
 from dreamjax.dream import train
-from dreamjax.model.dreaming import DreamingModel, param_shapes
+from dreamjax.model.dreaming import DreamingModel, ModelConfig, param_shapes
 from dreamjax.rng import make_key
 
 from tests.conftest import tiny_train_cfg as tiny_cfg
@@ -263,6 +263,44 @@ def test_goal_weight_scales_only_the_goal_terms(trained, tiny_recording):
     np.testing.assert_allclose(named[7.0]["loss"] - named[1.0]["loss"], 6.0 * goal, rtol=1e-4)
     for name in ("recon", "state", "goal", "rollout_goal"):
         np.testing.assert_allclose(named[7.0][name], named[1.0][name], rtol=1e-6)
+
+
+def test_future_trains_decoder_false_holds_the_decoder_on_dreamed_images(trained, tiny_recording):
+    """train.future_trains_decoder=false: the same losses, but Dec learns from the
+    reconstructions of encoded states alone; Dec(f)'s error still trains f, G and Enc."""
+    model, params, saved = train.load_run(trained)
+    batch = train.data.load(tiny_recording).pairs(np.arange(6))
+
+    def grads(**fields):
+        tc = dataclasses.replace(saved.train, **fields)
+        return jax.jit(jax.grad(lambda p: train.joint_loss(model, tc, p, make_key(1), batch, 2.0)[0]))(params)
+
+    def close(a, b):
+        return all(np.allclose(x, y, rtol=1e-4, atol=1e-7) for x, y in zip(jax.tree_util.tree_leaves(a),
+                                                                          jax.tree_util.tree_leaves(b)))
+
+    plain, held, no_future = grads(), grads(future_trains_decoder=False), grads(future_weight=0.0)
+    named = [train.joint_loss(model, dataclasses.replace(saved.train, future_trains_decoder=v), params, make_key(1),
+                              batch, 2.0)[1] for v in (True, False)]
+    assert float(named[0]["future_recon"]) > 0
+    for name in named[0]:
+        np.testing.assert_allclose(named[1][name], named[0][name], rtol=1e-6)
+    assert close(held["decoder"], no_future["decoder"]) and not close(plain["decoder"], no_future["decoder"])
+    for part in ("encoder", "transition"):
+        assert close(held[part], plain[part]) and not close(held[part], no_future[part])
+
+
+def test_decode_batch_decodes_each_group_with_its_targets_decoder():
+    model = DreamingModel(ModelConfig(variant="tsd", num_targets=3, state_channels=8, image_size=32,
+                                      decoder_channels=(8, 8, 4, 3), transition_channels=(16, 16, 8)))
+    params = model.init(make_key(0))
+    s = jax.random.normal(make_key(1), (2, 4, 2, 2, 8))  # (n, B = 2 groups of 2, *state)
+    target = jnp.array([2, 0])
+    out = train.decode_batch(model, params, s, target)
+    assert out.shape == (2, 4, 32, 32, 3)
+    for g, t in enumerate((2, 0)):
+        np.testing.assert_allclose(out[:, 2 * g : 2 * g + 2], jax.vmap(lambda x: model.decode(params, x, t))(
+            s[:, 2 * g : 2 * g + 2]), atol=1e-6)
 
 
 def test_the_transition_epochs_fit_the_states_alone(trained, tiny_recording):

@@ -78,6 +78,7 @@ class TrainConfig:
     goal_shapes_dream: bool = False  # True: R's loss on predicted states also trains f and Enc (beyond the paper)
     goal_weight: float = 1.0  # the weight of R's losses in the total (beyond the paper, which gives none)
     target_weight: float = 0.0  # w > 0: target pixels count 1 + w times in the reconstructions (beyond the paper)
+    future_trains_decoder: bool = True  # False: Dec(f)'s error trains f, G and Enc but not Dec (beyond the paper)
     bootstrap: bool = False  # model.ensemble > 1: each member's transition sees its own resample (beyond the paper)
     clip_norm: float = 0.0  # c > 0: clip each step's gradient to global norm c (beyond the paper)
     target_pos_weight: float = 0.0  # w > 0: train P, the target's position from encoded and dreamed states (beyond)
@@ -218,6 +219,20 @@ def member_goal_loss(model: DreamingModel, params, f, label, pos_weight, shape: 
     return _weighted_bce(logits, label, pos_weight, 1.0 if member_w is None else member_w)  # (K, B), label (B,)
 
 
+def decode_batch(model: DreamingModel, params, s, target=None):
+    """Dec of states s (n, B, *state) -> images (n, B, S, S, 3) in one decoder pass.
+    For a tsd batch grouped by target (``target`` (G,), B = G * m, group g's rows
+    decoded by decoder ``target[g]``) each group's rows of all n are decoded together."""
+    n, b = s.shape[:2]
+    if model.cfg.variant == "tsd" and jnp.ndim(target) == 1:
+        g = target.shape[0]
+        grouped = s.reshape(n, g, b // g, *s.shape[2:]).swapaxes(0, 1)  # (G, n, m, *state)
+        out = model.decode_grouped(params, grouped.reshape(g, n * (b // g), *s.shape[2:]), target)
+        return out.reshape(g, n, b // g, *out.shape[2:]).swapaxes(0, 1).reshape(n, b, *out.shape[2:])
+    out = model.decode(params, s.reshape(n * b, *s.shape[2:]), target)
+    return out.reshape(n, b, *out.shape[1:])
+
+
 def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_weight, target=None, member_w=None,
                rel=None):
     """Eq. (4) plus the goal detector's loss. ``batch`` = (I_t, a_t, I_t+1, goal_t+1)
@@ -249,15 +264,13 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         fk = model.step_members(params, model.tile(s), a_t)
         f = fk.mean(axis=0)  # the ensemble's prediction (the single f for ensemble 1)
         b = x_t.shape[0]
-        if model.cfg.variant == "tsd" and jnp.ndim(target) == 1:  # grouped batch: group g -> decoder target[g]
-            g = target.shape[0]
-            sf = jnp.stack([s, f]).reshape(2, g, b // g, *s.shape[1:]).swapaxes(0, 1)  # (G, 2, m, *state)
-            out = model.decode_grouped(params, sf.reshape(g, 2 * (b // g), *s.shape[1:]), target)
-            both = out.reshape(g, 2, b // g, *out.shape[2:]).swapaxes(0, 1).reshape(2 * b, *out.shape[2:])
+        if tc.future_trains_decoder:
+            both = decode_batch(model, params, jnp.stack([s, f]), target)  # one decoder pass for both
         else:
-            both = model.decode(params, jnp.concatenate([s, f]), target)  # one decoder pass for both
-        recon = jnp.mean(_sse(both[:b], x_t, w_t))
-        future_recon = jnp.mean(_sse(both[b:], x_t1, w_t1))
+            held = {**params, "decoder": sg(params["decoder"])}
+            both = jnp.stack([decode_batch(model, p, x[None], target)[0] for p, x in ((params, s), (held, f))])
+        recon = jnp.mean(_sse(both[0], x_t, w_t))
+        future_recon = jnp.mean(_sse(both[1], x_t1, w_t1))
         kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=tuple(range(1, mu.ndim))))  # Eq. 1
         state = member_state_loss(fk, mu1, member_w)
         goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
@@ -584,6 +597,9 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     if cfg.train.target_weight and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
         raise TrainingError(f"train.target_weight weighs reconstructions; model.variant={cfg.model.variant} "
                             f"has none it applies to")
+    if not cfg.train.future_trains_decoder and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
+        raise TrainingError(f"train.future_trains_decoder=false holds the decoder on Dec(f)'s error; "
+                            f"model.variant={cfg.model.variant} has no such term")
     if cfg.train.still_weight < 0 or (cfg.train.still_weight and cfg.model.variant == "e2c"):
         raise TrainingError(f"train.still_weight must be >= 0 and is not implemented for the e2c variant (its "
                             f"loss is E2C's bound); got {cfg.train.still_weight} with {cfg.model.variant!r}")
