@@ -265,7 +265,7 @@ def test_goal_weight_scales_only_the_goal_terms(trained, tiny_recording):
         np.testing.assert_allclose(named[7.0][name], named[1.0][name], rtol=1e-6)
 
 
-def test_future_trains_decoder_false_holds_the_decoder_on_dreamed_images(trained, tiny_recording):
+def test_future_trains_decoder_false_holds_the_decoder_on_dreamed_images(trained, tiny_recording, tmp_path):
     """train.future_trains_decoder=false: the same losses, but Dec learns from the
     reconstructions of encoded states alone; Dec(f)'s error still trains f, G and Enc."""
     model, params, saved = train.load_run(trained)
@@ -288,6 +288,11 @@ def test_future_trains_decoder_false_holds_the_decoder_on_dreamed_images(trained
     assert close(held["decoder"], no_future["decoder"]) and not close(plain["decoder"], no_future["decoder"])
     for part in ("encoder", "transition"):
         assert close(held[part], plain[part]) and not close(held[part], no_future[part])
+    for variant in ("standard_reward", "e2c"):
+        with pytest.raises(train.TrainingError, match=f"model.variant={variant} has no such term"):
+            train.train(str(tmp_path / variant), tiny_cfg(tiny_recording, "train.future_trains_decoder=false",
+                                                          f"model.variant={variant}"), progress=False)
+        assert not os.path.exists(tmp_path / variant / "state.json")
 
 
 def test_decode_batch_decodes_each_group_with_its_targets_decoder():
