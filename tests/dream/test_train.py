@@ -265,34 +265,38 @@ def test_goal_weight_scales_only_the_goal_terms(trained, tiny_recording):
         np.testing.assert_allclose(named[7.0][name], named[1.0][name], rtol=1e-6)
 
 
-def test_future_trains_decoder_false_holds_the_decoder_on_dreamed_images(trained, tiny_recording, tmp_path):
-    """train.future_trains_decoder=false: the same losses, but Dec learns from the
-    reconstructions of encoded states alone; Dec(f)'s error still trains f, G and Enc."""
+def test_the_future_terms_can_be_kept_from_the_decoder_or_the_encoder(trained, tiny_recording, tmp_path):
+    """train.future_trains_decoder / future_trains_encoder = false: the same losses, but
+    the part held learns from the reconstruction of I_t and the KL alone, as with no
+    future terms at all; the other parts' gradients do not change."""
     model, params, saved = train.load_run(trained)
-    batch = train.data.load(tiny_recording).pairs(np.arange(6))
+    rec = train.data.load(tiny_recording)
+    batch = rec.pairs(rec.window_pairs(3)[:4], k=3)
 
-    def grads(**fields):
-        tc = dataclasses.replace(saved.train, **fields)
-        return jax.jit(jax.grad(lambda p: train.joint_loss(model, tc, p, make_key(1), batch, 2.0)[0]))(params)
+    def run(**fields):
+        tc = dataclasses.replace(saved.train, rollout_steps=3, **fields)
+        loss = lambda p: train.joint_loss(model, tc, p, make_key(1), batch, 2.0)
+        return jax.jit(jax.grad(lambda p: loss(p)[0]))(params), loss(params)[1]
 
     def close(a, b):
         return all(np.allclose(x, y, rtol=1e-4, atol=1e-7) for x, y in zip(jax.tree_util.tree_leaves(a),
                                                                           jax.tree_util.tree_leaves(b)))
 
-    plain, held, no_future = grads(), grads(future_trains_decoder=False), grads(future_weight=0.0)
-    named = [train.joint_loss(model, dataclasses.replace(saved.train, future_trains_decoder=v), params, make_key(1),
-                              batch, 2.0)[1] for v in (True, False)]
-    assert float(named[0]["future_recon"]) > 0
-    for name in named[0]:
-        np.testing.assert_allclose(named[1][name], named[0][name], rtol=1e-6)
-    assert close(held["decoder"], no_future["decoder"]) and not close(plain["decoder"], no_future["decoder"])
-    for part in ("encoder", "transition"):
-        assert close(held[part], plain[part]) and not close(held[part], no_future[part])
-    for variant in ("standard_reward", "e2c"):
-        with pytest.raises(train.TrainingError, match=f"model.variant={variant} has no such term"):
-            train.train(str(tmp_path / variant), tiny_cfg(tiny_recording, "train.future_trains_decoder=false",
-                                                          f"model.variant={variant}"), progress=False)
-        assert not os.path.exists(tmp_path / variant / "state.json")
+    (plain, named), (no_future, _) = run(), run(future_weight=0.0)
+    assert float(named["future_recon"]) > 0 and float(named["rollout_state"]) > 0
+    for field, part, other in (("future_trains_decoder", "decoder", "encoder"),
+                               ("future_trains_encoder", "encoder", "decoder")):
+        held, held_named = run(**{field: False})
+        for name in named:
+            np.testing.assert_allclose(held_named[name], named[name], rtol=1e-6)
+        assert close(held[part], no_future[part]) and not close(plain[part], no_future[part])
+        assert close(held[other], plain[other]) and not close(held[other], no_future[other])
+        assert close(held["transition"], plain["transition"])
+        for variant in ("standard_reward", "e2c"):
+            with pytest.raises(train.TrainingError, match=f"model.variant={variant} "):
+                train.train(str(tmp_path / variant), tiny_cfg(tiny_recording, f"train.{field}=false",
+                                                              f"model.variant={variant}"), progress=False)
+            assert not os.path.exists(tmp_path / variant / "state.json")
 
 
 def test_decode_batch_decodes_each_group_with_its_targets_decoder():

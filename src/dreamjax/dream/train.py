@@ -79,6 +79,7 @@ class TrainConfig:
     goal_weight: float = 1.0  # the weight of R's losses in the total (beyond the paper, which gives none)
     target_weight: float = 0.0  # w > 0: target pixels count 1 + w times in the reconstructions (beyond the paper)
     future_trains_decoder: bool = True  # False: Dec(f)'s error trains f, G and Enc but not Dec (beyond the paper)
+    future_trains_encoder: bool = True  # False: the transition's terms train f and G but not Enc (beyond the paper)
     bootstrap: bool = False  # model.ensemble > 1: each member's transition sees its own resample (beyond the paper)
     clip_norm: float = 0.0  # c > 0: clip each step's gradient to global norm c (beyond the paper)
     target_pos_weight: float = 0.0  # w > 0: train P, the target's position from encoded and dreamed states (beyond)
@@ -261,7 +262,7 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         s = mu
     else:
         s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
-        fk = model.step_members(params, model.tile(s), a_t)
+        fk = model.step_members(params, model.tile(s if tc.future_trains_encoder else sg(s)), a_t)
         f = fk.mean(axis=0)  # the ensemble's prediction (the single f for ensemble 1)
         b = x_t.shape[0]
         if tc.future_trains_decoder:
@@ -282,7 +283,7 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         loss = loss + tc.still_weight * named["still"]
     targets = open_loop_targets(model, params, batch) if len(batch) > 4 else None
     if tc.compose_weight:  # prepare() ensures the multi-step windows
-        named["compose"] = compose_loss(model, params, s, a_t, batch[4][:, 0], targets[:, 0], member_w)
+        named["compose"] = compose_loss(model, params, s if tc.future_trains_encoder else sg(s), a_t, batch[4][:, 0], targets[:, 0], member_w)
         loss = loss + tc.compose_weight * named["compose"]
     rollout_pos = (0.0, 0.0)
     if targets is not None:
@@ -600,6 +601,9 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     if not cfg.train.future_trains_decoder and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
         raise TrainingError(f"train.future_trains_decoder=false holds the decoder on Dec(f)'s error; "
                             f"model.variant={cfg.model.variant} has no such term")
+    if not cfg.train.future_trains_encoder and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
+        raise TrainingError(f"train.future_trains_encoder=false holds the encoder on the transition's terms; "
+                            f"model.variant={cfg.model.variant} trains its encoder otherwise (or not at all)")
     if cfg.train.still_weight < 0 or (cfg.train.still_weight and cfg.model.variant == "e2c"):
         raise TrainingError(f"train.still_weight must be >= 0 and is not implemented for the e2c variant (its "
                             f"loss is E2C's bound); got {cfg.train.still_weight} with {cfg.model.variant!r}")
