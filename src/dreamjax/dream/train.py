@@ -259,10 +259,11 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
             member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
         loss = tc.goal_weight * goal + tc.future_weight * state
         named = {"state": state, "goal": goal}
-        s = mu
+        s = s_f = mu
     else:
         s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
-        fk = model.step_members(params, model.tile(s if tc.future_trains_encoder else sg(s)), a_t)
+        s_f = s if tc.future_trains_encoder else sg(s)  # the state the transition's terms start from
+        fk = model.step_members(params, model.tile(s_f), a_t)
         f = fk.mean(axis=0)  # the ensemble's prediction (the single f for ensemble 1)
         b = x_t.shape[0]
         if tc.future_trains_decoder:
@@ -283,7 +284,7 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         loss = loss + tc.still_weight * named["still"]
     targets = open_loop_targets(model, params, batch) if len(batch) > 4 else None
     if tc.compose_weight:  # prepare() ensures the multi-step windows
-        named["compose"] = compose_loss(model, params, s if tc.future_trains_encoder else sg(s), a_t, batch[4][:, 0], targets[:, 0], member_w)
+        named["compose"] = compose_loss(model, params, s_f, a_t, batch[4][:, 0], targets[:, 0], member_w)
         loss = loss + tc.compose_weight * named["compose"]
     rollout_pos = (0.0, 0.0)
     if targets is not None:
@@ -598,12 +599,10 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     if cfg.train.target_weight and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
         raise TrainingError(f"train.target_weight weighs reconstructions; model.variant={cfg.model.variant} "
                             f"has none it applies to")
-    if not cfg.train.future_trains_decoder and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
-        raise TrainingError(f"train.future_trains_decoder=false holds the decoder on Dec(f)'s error; "
-                            f"model.variant={cfg.model.variant} has no such term")
-    if not cfg.train.future_trains_encoder and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
-        raise TrainingError(f"train.future_trains_encoder=false holds the encoder on the transition's terms; "
-                            f"model.variant={cfg.model.variant} trains its encoder otherwise (or not at all)")
+    for field in ("future_trains_decoder", "future_trains_encoder"):
+        if not getattr(cfg.train, field) and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
+            raise TrainingError(f"train.{field}=false keeps a part of the VAE out of the transition's terms; "
+                                f"model.variant={cfg.model.variant} trains its state otherwise")
     if cfg.train.still_weight < 0 or (cfg.train.still_weight and cfg.model.variant == "e2c"):
         raise TrainingError(f"train.still_weight must be >= 0 and is not implemented for the e2c variant (its "
                             f"loss is E2C's bound); got {cfg.train.still_weight} with {cfg.model.variant!r}")
