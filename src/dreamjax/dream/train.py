@@ -265,14 +265,13 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
         s_f = s if tc.future_trains_encoder else sg(s)  # the state the transition's terms start from
         fk = model.step_members(params, model.tile(s_f), a_t)
         f = fk.mean(axis=0)  # the ensemble's prediction (the single f for ensemble 1)
-        b = x_t.shape[0]
         if tc.future_trains_decoder:
-            both = decode_batch(model, params, jnp.stack([s, f]), target)  # one decoder pass for both
+            now, nxt = decode_batch(model, params, jnp.stack([s, f]), target)  # one decoder pass for both
         else:
             held = {**params, "decoder": sg(params["decoder"])}
-            both = jnp.stack([decode_batch(model, p, x[None], target)[0] for p, x in ((params, s), (held, f))])
-        recon = jnp.mean(_sse(both[0], x_t, w_t))
-        future_recon = jnp.mean(_sse(both[1], x_t1, w_t1))
+            now, nxt = (decode_batch(model, p, x[None], target)[0] for p, x in ((params, s), (held, f)))
+        recon = jnp.mean(_sse(now, x_t, w_t))
+        future_recon = jnp.mean(_sse(nxt, x_t1, w_t1))
         kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=tuple(range(1, mu.ndim))))  # Eq. 1
         state = member_state_loss(fk, mu1, member_w)
         goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
@@ -596,11 +595,12 @@ def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
         raise TrainingError(f"train.clip_norm must be >= 0 (0: no clipping), got {cfg.train.clip_norm}")
     if cfg.train.target_weight < 0:
         raise TrainingError(f"train.target_weight must be >= 0, got {cfg.train.target_weight}")
-    if cfg.train.target_weight and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
+    vae_loss = cfg.model.has_decoder and cfg.model.variant != "e2c"  # Eq. 4 with a decoder (not E2C's bound)
+    if cfg.train.target_weight and not vae_loss:
         raise TrainingError(f"train.target_weight weighs reconstructions; model.variant={cfg.model.variant} "
                             f"has none it applies to")
     for field in ("future_trains_decoder", "future_trains_encoder"):
-        if not getattr(cfg.train, field) and (not cfg.model.has_decoder or cfg.model.variant == "e2c"):
+        if not getattr(cfg.train, field) and not vae_loss:
             raise TrainingError(f"train.{field}=false keeps a part of the VAE out of the transition's terms; "
                                 f"model.variant={cfg.model.variant} trains its state otherwise")
     if cfg.train.still_weight < 0 or (cfg.train.still_weight and cfg.model.variant == "e2c"):
