@@ -20,3 +20,25 @@ def test_transition_flops_of_the_paper_model():
     narrow = bench.transition_flops(ModelConfig(transition_channels=(64, 32, 16)))
     f_narrow = 2 * 4 * (4 * 320 * 64 + 64 * 32 + 4 * 32 * 16 + 16 * 256)
     assert np.isclose(total - narrow, f - f_narrow)  # F's widths come from the config
+
+
+def test_train_step_flops_are_per_batch_and_count_the_convs():
+    _, one = bench.time_train_step(ModelConfig(), batch_size=1, steps=1)
+    _, two = bench.time_train_step(ModelConfig(), batch_size=2, steps=1)
+    per_pair = two - one  # Adam's per-parameter work cancels
+    assert 0.9 < two / one < 2.0
+    # The encoder's forward multiply-adds on one 64x64 image (Appendix A), by hand:
+    # 31^2*16*3*32 + 14^2*16*32*64 + 6^2*16*64*128 + 2^2*16*128*256 + 2 * 2^2*256*256
+    enc = 961 * 1536 + 196 * 32768 + 36 * 131072 + 4 * 524288 + 2 * 262144
+    assert enc == 15_238_656
+    # A pair encodes I_t (trained) and I_t+1 and decodes twice: far more than 2 encoder passes.
+    assert per_pair > 2 * 2 * enc
+
+
+def test_bench_train_model_reports_the_roofline(monkeypatch):
+    monkeypatch.setattr(bench, "time_train_step", lambda cfg, b, steps: (0.5, 1e9 * b))
+    monkeypatch.setattr(bench, "matmul_flops_per_s", lambda: 8e9)
+    r = bench.bench_train_model(batch=4, plain=False)
+    assert r["fast_pairs_per_s"] == 8 and r["flops_per_pair"] == 1e9
+    assert r["roofline_fraction"] == 4e9 / 0.5 / 8e9 == 1.0
+    assert np.isclose(r["roofline_schedule_s"], 100_000 * 1e9 / 8e9)

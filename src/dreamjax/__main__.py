@@ -318,6 +318,9 @@ def cmd_bench(args):
         if "plain_step_s" in r:
             print(f"  plain lax.conv forms: {r['plain_pairs_per_s']:.1f} pairs/s; matmul forms {r['speedup']:.1f}x faster")
         print(f"  the paper's schedule (20 epochs x 5,000 actions) at this rate: {r['paper_schedule_s'] / 60:.1f} min")
+        print(f"  {r['flops_per_pair'] / 1e6:.0f} MFLOP per pair (XLA's count); large float32 matmul here: "
+              f"{r['matmul_flops_per_s'] / 1e9:.0f} GFLOP/s; the step reaches {100 * r['roofline_fraction']:.0f}% "
+              f"of it; the schedule at that roofline: {r['roofline_schedule_s'] / 60:.1f} min")
     if args.what == "rollout":
         r = bench.bench_rollout(batch=args.batch or 256, steps=args.steps or 30, big_batch=args.big_batch,
                                 cmaes_generation=not args.no_cmaes)

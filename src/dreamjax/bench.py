@@ -10,6 +10,10 @@ plus the time of one CMA-ES generation (population x trajectories x horizon).
 dreaming model (Eq. 4 with Adam), in the matmul forms of ``model/layers.py`` and in
 the plain ``lax.conv`` forms, in the same process on the same random batch; plus
 the time the paper's schedule (20 epochs of a 5,000-action recording) would take.
+Each step's FLOPs are XLA's count of the compiled program; against the FLOP/s of a
+large matmul measured in the same process they give the fraction of this machine's
+roofline the step reaches, and the schedule's time at that roofline (its floor here),
+so numbers from machines of different speeds can be compared.
 """
 
 from __future__ import annotations
@@ -26,8 +30,9 @@ from dreamjax.dream import train
 from dreamjax.model.dreaming import DreamingModel, ModelConfig
 
 
-def time_train_step(model_cfg: ModelConfig, batch_size: int, steps: int, seed: int = 0) -> float:
-    """Seconds per training step (median of ``steps`` after one compile step)."""
+def time_train_step(model_cfg: ModelConfig, batch_size: int, steps: int, seed: int = 0) -> tuple[float, float]:
+    """(seconds per training step, the median of ``steps`` after one compile step;
+    FLOPs per step, XLA's cost analysis of the compiled step)."""
     tc = train.TrainConfig(batch=batch_size)
     model = DreamingModel(model_cfg)
     optimizer, _ = train.make_optimizer(tc, steps_per_epoch=100)
@@ -39,6 +44,7 @@ def time_train_step(model_cfg: ModelConfig, batch_size: int, steps: int, seed: i
              rng.integers(0, 256, (batch_size, s, s, 3), dtype=np.uint8), rng.uniform(size=batch_size) < 0.1)
     params = model.init(make_key(seed))
     opt_state = optimizer.init(params)
+    flops = step.lower(params, opt_state, make_key(1), batch, 5.0, 0).compile().cost_analysis()["flops"]
     params, opt_state, m = step(params, opt_state, make_key(1), batch, 5.0, 0)
     jax.block_until_ready(m)
     times = []
@@ -47,16 +53,22 @@ def time_train_step(model_cfg: ModelConfig, batch_size: int, steps: int, seed: i
         params, opt_state, m = step(params, opt_state, make_key(i), batch, 5.0, 0)
         jax.block_until_ready(m)
         times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+    return float(np.median(times)), float(flops)
+
+
+PAPER_SCHEDULE_PAIRS = 20 * 5000  # 20 epochs of a 5,000-action recording (Appendix A)
 
 
 def bench_train_model(batch: int = 64, steps: int = 5, variant: str = "conv", plain: bool = True) -> dict:
     cfg = ModelConfig(variant=variant, num_targets=7 if variant == "tsd" else 1)
-    fast_s = time_train_step(cfg, batch, steps)
+    fast_s, flops = time_train_step(cfg, batch, steps)
+    peak = matmul_flops_per_s()
     out = {"variant": variant, "batch": batch, "fast_step_s": fast_s, "fast_pairs_per_s": batch / fast_s,
-           "paper_schedule_s": 20 * 5000 / (batch / fast_s)}
+           "paper_schedule_s": PAPER_SCHEDULE_PAIRS / (batch / fast_s), "flops_per_pair": flops / batch,
+           "matmul_flops_per_s": peak, "roofline_fraction": flops / fast_s / peak,
+           "roofline_schedule_s": PAPER_SCHEDULE_PAIRS * flops / batch / peak}
     if plain:
-        plain_s = time_train_step(dataclasses.replace(cfg, fast=False), batch, max(2, steps // 2))
+        plain_s, _ = time_train_step(dataclasses.replace(cfg, fast=False), batch, max(2, steps // 2))
         out.update({"plain_step_s": plain_s, "plain_pairs_per_s": batch / plain_s, "speedup": plain_s / fast_s})
     return out
 
