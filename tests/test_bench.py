@@ -26,11 +26,10 @@ def test_train_step_flops_are_per_batch_and_count_the_convs():
     _, one = bench.time_train_step(ModelConfig(), batch_size=1, steps=1)
     _, two = bench.time_train_step(ModelConfig(), batch_size=2, steps=1)
     per_pair = two - one  # Adam's per-parameter work cancels
-    assert 0.9 < two / one < 2.0
+    assert 1.5 < two / one <= 2.0  # the pair's work dominates the step
     # The encoder's forward multiply-adds on one 64x64 image (Appendix A), by hand:
     # 31^2*16*3*32 + 14^2*16*32*64 + 6^2*16*64*128 + 2^2*16*128*256 + 2 * 2^2*256*256
-    enc = 961 * 1536 + 196 * 32768 + 36 * 131072 + 4 * 524288 + 2 * 262144
-    assert enc == 15_238_656
+    enc = 961 * 1536 + 196 * 32768 + 36 * 131072 + 4 * 524288 + 2 * 262144  # 15.2 M
     # A pair encodes I_t (trained) and I_t+1 and decodes twice: far more than 2 encoder passes.
     assert per_pair > 2 * 2 * enc
 

@@ -44,7 +44,8 @@ def time_train_step(model_cfg: ModelConfig, batch_size: int, steps: int, seed: i
              rng.integers(0, 256, (batch_size, s, s, 3), dtype=np.uint8), rng.uniform(size=batch_size) < 0.1)
     params = model.init(make_key(seed))
     opt_state = optimizer.init(params)
-    flops = step.lower(params, opt_state, make_key(1), batch, 5.0, 0).compile().cost_analysis()["flops"]
+    step = step.lower(params, opt_state, make_key(1), batch, 5.0, 0).compile()  # compiled once, timed below
+    flops = step.cost_analysis()["flops"]
     params, opt_state, m = step(params, opt_state, make_key(1), batch, 5.0, 0)
     jax.block_until_ready(m)
     times = []
