@@ -39,5 +39,5 @@ def test_bench_train_model_reports_the_roofline(monkeypatch):
     monkeypatch.setattr(bench, "matmul_flops_per_s", lambda: 8e9)
     r = bench.bench_train_model(batch=4, plain=False)
     assert r["fast_pairs_per_s"] == 8 and r["flops_per_pair"] == 1e9
-    assert r["roofline_fraction"] == 4e9 / 0.5 / 8e9 == 1.0
+    assert r["roofline_fraction"] == 1.0  # 4 GFLOP in 0.5 s against 8 GFLOP/s
     assert np.isclose(r["roofline_schedule_s"], 100_000 * 1e9 / 8e9)
