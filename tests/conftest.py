@@ -1,10 +1,12 @@
 import os
 
 # The suite's models are tiny, so XLA's compile time, not run time, dominates it:
-# skip the CPU backend's LLVM optimisations (about a third off the suite's time; the
+# skip the CPU backend's LLVM optimisations and its fusion emitters (the two together
+# compile a tiny model's training step about 3x faster than the first alone; the
 # numbers tests compare are all computed under the same flags). Set before JAX starts
 # its backend, and inherited by the `python -m dreamjax` processes the tests start.
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                           + " --xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false").strip()
 
 import jax  # noqa: E402
 import pytest
