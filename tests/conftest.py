@@ -1,12 +1,30 @@
 import os
+import subprocess
+import sys
+
+
+def _known_xla_flags(*flags: str) -> list[str]:
+    """Those of ``flags`` this jaxlib knows: XLA aborts the process on an unknown flag,
+    and flags come and go between releases, so each is tried in a short subprocess
+    (all at once first; one by one only if that fails)."""
+    def known(fs):
+        env = {**os.environ, "XLA_FLAGS": " ".join([os.environ.get("XLA_FLAGS", ""), *fs])}
+        return subprocess.run([sys.executable, "-c", "import jax; jax.devices()"], env=env,
+                              capture_output=True).returncode == 0
+    return list(flags) if known(flags) else [f for f in flags if known([f])]
+
 
 # The suite's models are tiny, so XLA's compile time, not run time, dominates it:
 # skip the CPU backend's LLVM optimisations and its fusion emitters (the two together
 # compile a tiny model's training step about 3x faster than the first alone; the
 # numbers tests compare are all computed under the same flags). Set before JAX starts
-# its backend, and inherited by the `python -m dreamjax` processes the tests start.
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                           + " --xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false").strip()
+# its backend, and inherited by the test workers and the `python -m dreamjax`
+# processes the tests start (so only the first process to load this file probes).
+FAST_COMPILE = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+if os.environ.get("DREAMJAX_TEST_XLA_FLAGS") is None:
+    os.environ["DREAMJAX_TEST_XLA_FLAGS"] = " ".join(_known_xla_flags(*FAST_COMPILE))
+    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""),
+                                        os.environ["DREAMJAX_TEST_XLA_FLAGS"]]).strip()
 
 import jax  # noqa: E402
 import pytest
