@@ -41,6 +41,25 @@ def test_fast_transposed_conv_equals_lax(x_shape, cout):
     np.testing.assert_allclose(fast, ref, atol=2e-5, rtol=1e-5)
 
 
+@pytest.mark.parametrize("x_shape, cout", [((2, 2, 2, 16), 8), ((1, 3, 5, 4), 2), ((2, 8, 8, 8), 3)])
+def test_fast_transposed_conv_gradients_equal_lax(x_shape, cout):
+    """col2im's gradient is written by hand: both gradients must match lax's, also under
+    jit and vmap (seeds are vmapped in one compile)."""
+    x, w = rand(x_shape, 5), rand((4, 4, x_shape[-1], cout), 6) / 4.0
+    cot = rand((x_shape[0], 2 * x_shape[1], 2 * x_shape[2], cout), 7)
+
+    def grads(f):
+        return jax.jit(jax.grad(lambda x, w: jnp.sum(f(x, w) * cot), argnums=(0, 1)))
+
+    for fast, ref in zip(grads(L.conv_transpose2x)(x, w), grads(L.conv_transpose2x_reference)(x, w)):
+        assert fast.shape == ref.shape
+        np.testing.assert_allclose(fast, ref, atol=5e-5, rtol=1e-5)
+    ws = jnp.stack([w, 2.0 * w])
+    fast = jax.vmap(grads(L.conv_transpose2x), in_axes=(None, 0))(x, ws)[1]
+    ref = jax.vmap(grads(L.conv_transpose2x_reference), in_axes=(None, 0))(x, ws)[1]
+    np.testing.assert_allclose(fast, ref, atol=5e-5, rtol=1e-5)
+
+
 def test_transposed_conv_is_the_scatter_definition_by_hand():
     x = np.arange(4, dtype=np.float32).reshape(1, 2, 2, 1) + 1
     w = np.arange(16, dtype=np.float32).reshape(4, 4, 1, 1)

@@ -8,9 +8,9 @@ far below its FLOP rate, so each layer computes the same maths as one matmul:
 * kxk conv (VALID or SAME, any stride): im2col from k*k strided slices, then one dot;
 * 3x3 SAME conv on a grid of at most 2x2: exactly one dense map (H*W*Cin -> H*W*Cout);
 * 4x4 stride-2 transposed conv (output twice the input): one dot giving every tap's
-  contribution, then col2im (four phases of shifted adds, interleaved). Measured here
-  (batch 64, forward + backward) it beat both ``lax.conv_transpose`` and a sub-pixel
-  phase form on every decoder layer.
+  contribution, then col2im (four phases of shifted adds, interleaved), with its
+  gradient written out. Measured here (batch 64, forward + backward) it beat both
+  ``lax.conv_transpose`` and a sub-pixel phase form on every decoder layer.
 
 ``*_reference`` are the plain ``lax`` forms; tests check both give the same output.
 
@@ -94,26 +94,45 @@ def conv_transpose2x(x, kernel):
     """:func:`conv_transpose2x_reference` as one matmul followed by col2im.
 
     Every input pixel i is multiplied once by all 16 taps, y[i, k] = x[i] kernel[k]
-    (one (B*H*W, Cin) x (Cin, 16*Cout) dot), then the taps are added into the output:
-    out[o] = sum over i, k with o + 1 = 2 i + k of y[i, k]. Taps of equal parity land
-    on the same output phase; each phase is a sum of four shifted planes, and the four
-    phases are interleaved into the 2H x 2W output.
+    (one (B*H*W, Cin) x (Cin, 16*Cout) dot), then :func:`col2im_2x` adds the taps into
+    the output.
     """
     b, h, w, cin = x.shape
     cout = kernel.shape[-1]
-    y = (x.reshape(b * h * w, cin) @ kernel.transpose(2, 0, 1, 3).reshape(cin, 16 * cout))
-    y = y.reshape(b, h, w, 4, 4, cout)
-    phases = []
-    for r in (0, 1):  # parity of the padded output row index 2i + k
-        for c in (0, 1):
-            acc = 0.0
-            for k1 in (r, r + 2):
-                for k2 in (c, c + 2):
-                    acc = acc + jnp.pad(y[:, :, :, k1, k2, :],
-                                        ((0, 0), (k1 // 2, 1 - k1 // 2), (k2 // 2, 1 - k2 // 2), (0, 0)))
-            phases.append(acc)  # (B, H+1, W+1, Cout)
-    out = jnp.stack(phases).reshape(2, 2, b, h + 1, w + 1, cout).transpose(2, 3, 0, 4, 1, 5)
-    return out.reshape(b, 2 * h + 2, 2 * w + 2, cout)[:, 1:-1, 1:-1, :]
+    # tap k = 2 a + r along each axis; columns ordered (a1, a2, r1, r2, Cout)
+    k = kernel.reshape(2, 2, 2, 2, cin, cout).transpose(4, 0, 2, 1, 3, 5).reshape(cin, 16 * cout)
+    return col2im_2x((x.reshape(b * h * w, cin) @ k).reshape(b, h, w, 2, 2, 2, 2, cout))
+
+
+@jax.custom_vjp
+def col2im_2x(y):
+    """Taps y (B, H, W, 2, 2, 2, 2, C), indexed (a1, a2, r1, r2) for tap k = 2 a + r, ->
+    the transposed conv's output (B, 2H, 2W, C).
+
+    Input pixel i's tap k lands on row 2 i + k - 1 of the output, that is on phase r of
+    row j = i + a of the once-padded output. So each phase plane is a sum of four
+    planes of y shifted by a, and the phases interleave into the output.
+
+    The gradient is written out (:func:`_col2im_2x_grad`): the one XLA derives, a pad
+    and an add for each of the 16 taps, took a third of a training step here.
+    """
+    b, h, w = y.shape[:3]
+    phases = sum(jnp.pad(y[:, :, :, a1, a2], ((0, 0), (a1, 1 - a1), (a2, 1 - a2), (0, 0), (0, 0), (0, 0)))
+                 for a1 in (0, 1) for a2 in (0, 1))  # (B, H+1, W+1, r1, r2, C)
+    out = phases.transpose(0, 1, 3, 2, 4, 5).reshape(b, 2 * h + 2, 2 * w + 2, y.shape[-1])
+    return out[:, 1:-1, 1:-1]
+
+
+def _col2im_2x_grad(_, g):
+    """The transpose of :func:`col2im_2x`: each tap reads its output pixel, g (B, 2H, 2W, C)
+    -> (B, H, W, 2, 2, 2, 2, C)."""
+    b, h, w, c = g.shape[0], g.shape[1] // 2, g.shape[2] // 2, g.shape[3]
+    gp = jnp.pad(g, ((0, 0), (1, 1), (1, 1), (0, 0))).reshape(b, h + 1, 2, w + 1, 2, c)
+    gp = gp.transpose(0, 1, 3, 2, 4, 5)  # (B, H+1, W+1, r1, r2, C)
+    return (jnp.stack([jnp.stack([gp[:, a1 : a1 + h, a2 : a2 + w] for a2 in (0, 1)], 3) for a1 in (0, 1)], 3),)
+
+
+col2im_2x.defvjp(lambda y: (col2im_2x(y), None), _col2im_2x_grad)
 
 
 class Conv(nn.Module):
