@@ -1,4 +1,8 @@
+import json
+import subprocess
+
 import numpy as np
+import pytest
 
 from dreamjax import bench
 from dreamjax.model.dreaming import ModelConfig
@@ -37,7 +41,32 @@ def test_train_step_flops_are_per_batch_and_count_the_convs():
 def test_bench_train_model_reports_the_roofline(monkeypatch):
     monkeypatch.setattr(bench, "time_train_step", lambda cfg, b, steps: (0.5, 1e9 * b))
     monkeypatch.setattr(bench, "matmul_flops_per_s", lambda: 8e9)
-    r = bench.bench_train_model(batch=4, plain=False)
+    r = bench.bench_train_model(batch=4, plain=False, malloc=False)
     assert r["fast_pairs_per_s"] == 8 and r["flops_per_pair"] == 1e9
     assert r["roofline_fraction"] == 1.0  # 4 GFLOP in 0.5 s against 8 GFLOP/s
     assert np.isclose(r["roofline_schedule_s"], 100_000 * 1e9 / 8e9)
+
+
+def test_bench_train_model_times_glibc_defaults_in_a_fresh_process(monkeypatch):
+    seen = {}
+
+    def fake_run(cmd, env, **kw):
+        seen.update(cmd=cmd, env=env)
+        with open(cmd[cmd.index("--json") + 1], "w") as f:
+            json.dump({"fast_step_s": 0.75}, f)
+        return subprocess.CompletedProcess(cmd, 0, "", "")
+
+    monkeypatch.setattr(bench.subprocess, "run", fake_run)
+    monkeypatch.setattr(bench, "time_train_step", lambda cfg, b, steps: (0.5, 1e9 * b))
+    monkeypatch.setattr(bench, "matmul_flops_per_s", lambda: 8e9)
+    r = bench.bench_train_model(batch=4, plain=False)
+    assert seen["env"]["DREAMJAX_MALLOC"] == "system"
+    assert seen["cmd"][seen["cmd"].index("--batch") + 1] == "4" and "--no-malloc" in seen["cmd"]
+    assert r["system_malloc_step_s"] == 0.75 and r["malloc_speedup"] == 1.5
+
+
+def test_a_failing_fresh_process_is_a_clear_error(monkeypatch):
+    monkeypatch.setattr(bench.subprocess, "run",
+                        lambda cmd, **kw: subprocess.CompletedProcess(cmd, 1, "", "MemoryError: out of memory"))
+    with pytest.raises(RuntimeError, match="failed \\(1\\).*out of memory"):
+        bench.step_in_fresh_process(4, 1, "conv", {"DREAMJAX_MALLOC": "system"})

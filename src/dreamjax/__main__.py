@@ -312,11 +312,15 @@ def cmd_bench(args):
 
     if args.what == "train-model":
         r = bench.bench_train_model(batch=args.batch or 64, steps=args.steps or 5, variant=args.variant,
-                                    plain=not args.no_plain)
+                                    plain=not args.no_plain, malloc=not args.no_malloc)
         print(f"train step, {r['variant']} model, batch {r['batch']}: {r['fast_pairs_per_s']:.0f} pairs/s "
               f"({r['fast_step_s'] * 1000:.0f} ms/step) in the matmul forms")
         if "plain_step_s" in r:
             print(f"  plain lax.conv forms: {r['plain_pairs_per_s']:.1f} pairs/s; matmul forms {r['speedup']:.1f}x faster")
+        if "system_malloc_step_s" in r:
+            mine = "freed memory kept (memory.py)" if r["kept_memory"] else "glibc's defaults too"
+            print(f"  glibc's malloc defaults (DREAMJAX_MALLOC=system, a fresh process): "
+                  f"{r['system_malloc_pairs_per_s']:.0f} pairs/s; this process, {mine}: {r['malloc_speedup']:.2f}x that")
         print(f"  the paper's schedule (20 epochs x 5,000 actions) at this rate: {r['paper_schedule_s'] / 60:.1f} min")
         print(f"  {r['flops_per_pair'] / 1e6:.0f} MFLOP per pair (XLA's count); large float32 matmul here: "
               f"{r['matmul_flops_per_s'] / 1e9:.0f} GFLOP/s; the step reaches {100 * r['roofline_fraction']:.0f}% "
@@ -487,6 +491,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-cmaes", action="store_true", help="rollout: skip timing a CMA-ES generation")
     p.add_argument("--variant", default="conv")
     p.add_argument("--no-plain", action="store_true", help="skip the (slow) plain lax.conv measurement")
+    p.add_argument("--no-malloc", action="store_true", help="train-model: skip timing glibc's malloc defaults")
     p.add_argument("--json", help="write the numbers to this JSON file")
     p.set_defaults(func=cmd_bench)
     return parser
@@ -494,6 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    from dreamjax import memory
+
+    memory.keep_freed_memory()  # before JAX starts its threads
     from dreamjax.data import RecordingError
     from dreamjax.errors import StageError
 

@@ -13,17 +13,25 @@ the time the paper's schedule (20 epochs of a 5,000-action recording) would take
 Each step's FLOPs are XLA's count of the compiled program; against the FLOP/s of a
 large matmul measured in the same process they give the fraction of this machine's
 roofline the step reaches, and the schedule's time at that roofline (its floor here),
-so numbers from machines of different speeds can be compared.
+so numbers from machines of different speeds can be compared. The same step is also
+timed in a fresh process with glibc's malloc defaults (``DREAMJAX_MALLOC=system``,
+see ``memory.py``), against this process's settings.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import jax
 import numpy as np
 
+from dreamjax import memory
 from dreamjax.rng import make_key
 from dreamjax.dream import rollout as R
 from dreamjax.dream import train
@@ -60,17 +68,37 @@ def time_train_step(model_cfg: ModelConfig, batch_size: int, steps: int, seed: i
 PAPER_SCHEDULE_PAIRS = 20 * 5000  # 20 epochs of a 5,000-action recording (Appendix A)
 
 
-def bench_train_model(batch: int = 64, steps: int = 5, variant: str = "conv", plain: bool = True) -> dict:
+def step_in_fresh_process(batch: int, steps: int, variant: str, env: dict) -> float:
+    """Seconds per training step in the matmul forms, timed by ``python -m dreamjax bench
+    train-model`` in a new process with ``env`` added to this one's environment."""
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "bench.json")
+        cmd = [sys.executable, "-m", "dreamjax", "bench", "train-model", "--batch", str(batch), "--steps", str(steps),
+               "--variant", variant, "--no-plain", "--no-malloc", "--json", path]
+        run = subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
+        if run.returncode:
+            raise RuntimeError(f"{' '.join(cmd)} failed ({run.returncode}): {run.stderr[-2000:]}")
+        with open(path) as f:
+            return json.load(f)["fast_step_s"]
+
+
+def bench_train_model(batch: int = 64, steps: int = 5, variant: str = "conv", plain: bool = True,
+                      malloc: bool = True) -> dict:
     cfg = ModelConfig(variant=variant, num_targets=7 if variant == "tsd" else 1)
     fast_s, flops = time_train_step(cfg, batch, steps)
     peak = matmul_flops_per_s()
-    out = {"variant": variant, "batch": batch, "fast_step_s": fast_s, "fast_pairs_per_s": batch / fast_s,
+    out = {"variant": variant, "batch": batch, "kept_memory": memory.applied,
+           "fast_step_s": fast_s, "fast_pairs_per_s": batch / fast_s,
            "paper_schedule_s": PAPER_SCHEDULE_PAIRS / (batch / fast_s), "flops_per_pair": flops / batch,
            "matmul_flops_per_s": peak, "roofline_fraction": flops / fast_s / peak,
            "roofline_schedule_s": PAPER_SCHEDULE_PAIRS * flops / batch / peak}
     if plain:
         plain_s, _ = time_train_step(dataclasses.replace(cfg, fast=False), batch, max(2, steps // 2))
         out.update({"plain_step_s": plain_s, "plain_pairs_per_s": batch / plain_s, "speedup": plain_s / fast_s})
+    if malloc:
+        system_s = step_in_fresh_process(batch, steps, variant, {memory.OPT_OUT: "system"})
+        out.update({"system_malloc_step_s": system_s, "system_malloc_pairs_per_s": batch / system_s,
+                    "malloc_speedup": system_s / fast_s})
     return out
 
 
