@@ -13,7 +13,10 @@ def rand(shape, seed):
 
 @pytest.mark.parametrize("x_shape, k, stride, padding", [
     ((2, 64, 64, 3), 4, 2, "VALID"),  # encoder conv_0
+    ((2, 31, 31, 32), 4, 2, "VALID"),  # encoder conv_1
     ((2, 14, 14, 64), 4, 2, "VALID"),  # encoder conv_2
+    ((2, 9, 12, 5), 4, 2, "VALID"),  # odd sizes: the last row and column are not read
+    ((2, 9, 9, 5), 4, 2, "SAME"),
     ((2, 6, 6, 128), 4, 2, "VALID"),  # encoder conv_3 (6 -> 2)
     ((2, 2, 2, 256), 1, 1, "VALID"),  # mu / log_var heads, F's 1x1 layers
     ((2, 2, 2, 320), 3, 1, "SAME"),  # F conv_0 as one dense map
@@ -41,23 +44,35 @@ def test_fast_transposed_conv_equals_lax(x_shape, cout):
     np.testing.assert_allclose(fast, ref, atol=2e-5, rtol=1e-5)
 
 
-@pytest.mark.parametrize("x_shape, cout", [((2, 2, 2, 16), 8), ((1, 3, 5, 4), 2), ((2, 8, 8, 8), 3)])
-def test_fast_transposed_conv_gradients_equal_lax(x_shape, cout):
-    """col2im's gradient is written by hand: both gradients must match lax's, also under
-    jit and vmap (seeds are vmapped in one compile)."""
-    x, w = rand(x_shape, 5), rand((4, 4, x_shape[-1], cout), 6) / 4.0
-    cot = rand((x_shape[0], 2 * x_shape[1], 2 * x_shape[2], cout), 7)
+def assert_same_gradients(fast, ref, x, w, out_shape):
+    """Both gradients of <fast(x, w), cot> equal lax's, under jit and under vmap over w."""
+    cot = rand(out_shape, 7)
 
     def grads(f):
         return jax.jit(jax.grad(lambda x, w: jnp.sum(f(x, w) * cot), argnums=(0, 1)))
 
-    for fast, ref in zip(grads(L.conv_transpose2x)(x, w), grads(L.conv_transpose2x_reference)(x, w)):
-        assert fast.shape == ref.shape
-        np.testing.assert_allclose(fast, ref, atol=5e-5, rtol=1e-5)
+    for g_fast, g_ref in zip(grads(fast)(x, w), grads(ref)(x, w)):
+        assert g_fast.shape == g_ref.shape
+        np.testing.assert_allclose(g_fast, g_ref, atol=5e-5, rtol=1e-5)
     ws = jnp.stack([w, 2.0 * w])
-    fast = jax.vmap(grads(L.conv_transpose2x), in_axes=(None, 0))(x, ws)[1]
-    ref = jax.vmap(grads(L.conv_transpose2x_reference), in_axes=(None, 0))(x, ws)[1]
-    np.testing.assert_allclose(fast, ref, atol=5e-5, rtol=1e-5)
+    g_fast = jax.vmap(grads(fast), in_axes=(None, 0))(x, ws)[1]
+    np.testing.assert_allclose(g_fast, jax.vmap(grads(ref), in_axes=(None, 0))(x, ws)[1], atol=5e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("x_shape, cout", [((2, 2, 2, 16), 8), ((1, 3, 5, 4), 2), ((2, 8, 8, 8), 3)])
+def test_fast_transposed_conv_gradients_equal_lax(x_shape, cout):
+    """fold2x's gradient is written by hand (seeds are vmapped in one compile)."""
+    x, w = rand(x_shape, 5), rand((4, 4, x_shape[-1], cout), 6) / 4.0
+    assert_same_gradients(L.conv_transpose2x, L.conv_transpose2x_reference, x, w,
+                          (x_shape[0], 2 * x_shape[1], 2 * x_shape[2], cout))
+
+
+@pytest.mark.parametrize("x_shape", [(2, 31, 31, 4), (1, 6, 6, 8), (2, 9, 12, 3)])
+def test_fast_stride2_conv_gradients_equal_lax(x_shape):
+    """unfold2x's gradient is written by hand; odd sizes leave the last row unread."""
+    x, w = rand(x_shape, 5), rand((4, 4, x_shape[-1], 5), 6) / 4.0
+    out = (x_shape[0], (x_shape[1] - 4) // 2 + 1, (x_shape[2] - 4) // 2 + 1, 5)
+    assert_same_gradients(lambda x, w: L.conv2d(x, w, 2), lambda x, w: L.conv2d_reference(x, w, 2), x, w, out)
 
 
 def test_transposed_conv_is_the_scatter_definition_by_hand():

@@ -180,10 +180,9 @@ def to_float_image(images):
 class Encoder(nn.Module):
     """Enc: image (B, S, S, 3) float -> (mu, log sigma^2), each of the state shape.
 
-    Each layer runs in the faster of its two forms as measured here (batch 64,
-    forward + backward): im2col matmuls, except a stride-2 conv on a large map with
-    32 or more input channels (31x31x32 at 64x64 input), where ``lax.conv`` was faster
-    (28 vs 44 ms).
+    Every layer runs in its matmul form; measured here (batch 64, forward on I_t and
+    I_t+1, backward on I_t) the 4x4 stride-2 im2col beat ``lax.conv`` on every layer,
+    the 31x31x32 one included (62 against 77 ms).
     """
 
     cfg: ModelConfig
@@ -192,10 +191,9 @@ class Encoder(nn.Module):
     def __call__(self, x):
         cfg = self.cfg
         for i, (k, s, ch) in enumerate(encoder_plan(cfg)):
-            fast = cfg.fast and not (s == 2 and x.shape[1] > 16 and x.shape[-1] >= 32)
             if cfg.anti_alias and s == 2:
                 x = blur3(x)
-            x = nn.relu(Conv(ch, k, s, fast=fast, name=f"conv_{i}")(x))
+            x = nn.relu(Conv(ch, k, s, fast=cfg.fast, name=f"conv_{i}")(x))
         if cfg.variant == "standard_reward":  # deterministic CNN features
             return x, jnp.full_like(x, -jnp.inf)
         if cfg.vector_state:

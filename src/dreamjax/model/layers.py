@@ -5,12 +5,13 @@ checkpoints and exports match Appendix A, but XLA:CPU runs ``lax.conv`` at these
 far below its FLOP rate, so each layer computes the same maths as one matmul:
 
 * 1x1 conv: a per-position matmul;
-* kxk conv (VALID or SAME, any stride): im2col from k*k strided slices, then one dot;
+* 4x4 stride-2 conv: im2col (:func:`unfold2x`, with its gradient written out), one dot;
+* other kxk convs (VALID or SAME, any stride): im2col from k*k strided slices, one dot;
 * 3x3 SAME conv on a grid of at most 2x2: exactly one dense map (H*W*Cin -> H*W*Cout);
 * 4x4 stride-2 transposed conv (output twice the input): one dot giving every tap's
-  contribution, then col2im (four phases of shifted adds, interleaved), with its
-  gradient written out. Measured here (batch 64, forward + backward) it beat both
-  ``lax.conv_transpose`` and a sub-pixel phase form on every decoder layer.
+  contribution, then col2im (:func:`fold2x`: four phases of shifted adds, interleaved).
+  Measured here (batch 64, forward + backward) it beat both ``lax.conv_transpose``
+  and a sub-pixel phase form on every decoder layer.
 
 ``*_reference`` are the plain ``lax`` forms; tests check both give the same output.
 
@@ -22,6 +23,7 @@ from __future__ import annotations
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from dreamjax.robot import policy as robot_policy
@@ -53,6 +55,9 @@ def conv2d(x, kernel, stride: int = 1, padding: str = "VALID"):
         x = jnp.pad(x, ((0, 0), (t, bo), (l, r), (0, 0)))
         h, w = h + t + bo, w + l + r
     ho, wo = (h - kh) // stride + 1, (w - kw) // stride + 1
+    if kh == kw == 4 and stride == 2:
+        cols = unfold2x(x[:, : 2 * ho + 2, : 2 * wo + 2]).reshape(b, ho, wo, 16 * cin)
+        return cols @ _taps(kernel).reshape(16 * cin, cout)
     if ho == 1 and wo == 1 and h == kh and w == kw:
         return (x.reshape(b, kh * kw * cin) @ kernel.reshape(kh * kw * cin, cout)).reshape(b, 1, 1, cout)
     cols = [x[:, i : i + stride * (ho - 1) + 1 : stride, j : j + stride * (wo - 1) + 1 : stride, :]
@@ -63,20 +68,25 @@ def conv2d(x, kernel, stride: int = 1, padding: str = "VALID"):
 def dense_same_matrix(kernel, h: int, w: int):
     """The (h*w*Cin, h*w*Cout) matrix of a 3x3 SAME conv on an h x w grid.
 
-    Entry [(y', x', c), (y, x, o)] = kernel[y' - y + 1, x' - x + 1, c, o] (zero outside).
+    Entry [(y', x', c), (y, x, o)] = kernel[y' - y + 1, x' - x + 1, c, o] (zero outside),
+    gathered in one op from a fixed table of taps (measured here, forward + backward at
+    batch 64, about 1.5x faster than concatenating the blocks).
     """
     kh, kw, cin, cout = kernel.shape
-    rows = []
-    for yi in range(h):
-        for xi in range(w):
-            blocks = []
-            for yo in range(h):
-                for xo in range(w):
-                    dy, dx = yi - yo + kh // 2, xi - xo + kw // 2
-                    ok = 0 <= dy < kh and 0 <= dx < kw
-                    blocks.append(kernel[dy, dx] if ok else jnp.zeros((cin, cout), kernel.dtype))
-            rows.append(jnp.concatenate(blocks, axis=1))
-    return jnp.concatenate(rows, axis=0)
+    taps = jnp.concatenate([kernel.reshape(kh * kw, cin, cout), jnp.zeros((1, cin, cout), kernel.dtype)])
+    blocks = taps[_same_tap_table(kh, kw, h, w)]  # (h*w in, h*w out, Cin, Cout)
+    return blocks.transpose(0, 2, 1, 3).reshape(h * w * cin, h * w * cout)
+
+
+def _same_tap_table(kh: int, kw: int, h: int, w: int) -> np.ndarray:
+    """(h*w, h*w) index of the kernel tap linking input (y', x') to output (y, x) of a
+    SAME conv, kh*kw where none does."""
+    table = np.full((h * w, h * w), kh * kw)
+    for yi, xi, yo, xo in np.ndindex(h, w, h, w):
+        dy, dx = yi - yo + kh // 2, xi - xo + kw // 2
+        if 0 <= dy < kh and 0 <= dx < kw:
+            table[yi * w + xi, yo * w + xo] = dy * kw + dx
+    return table
 
 
 def conv_transpose2x_reference(x, kernel):
@@ -94,45 +104,51 @@ def conv_transpose2x(x, kernel):
     """:func:`conv_transpose2x_reference` as one matmul followed by col2im.
 
     Every input pixel i is multiplied once by all 16 taps, y[i, k] = x[i] kernel[k]
-    (one (B*H*W, Cin) x (Cin, 16*Cout) dot), then :func:`col2im_2x` adds the taps into
-    the output.
+    (one (B*H*W, Cin) x (Cin, 16*Cout) dot), then :func:`fold2x` adds the taps into the
+    once-padded output, which is cropped.
     """
     b, h, w, cin = x.shape
-    cout = kernel.shape[-1]
-    # tap k = 2 a + r along each axis; columns ordered (a1, a2, r1, r2, Cout)
-    k = kernel.reshape(2, 2, 2, 2, cin, cout).transpose(4, 0, 2, 1, 3, 5).reshape(cin, 16 * cout)
-    return col2im_2x((x.reshape(b * h * w, cin) @ k).reshape(b, h, w, 2, 2, 2, 2, cout))
+    k = _taps(kernel).transpose(4, 0, 1, 2, 3, 5).reshape(cin, -1)  # (Cin, [a1, a2, r1, r2, Cout])
+    y = (x.reshape(b * h * w, cin) @ k).reshape(b, h, w, 2, 2, 2, 2, kernel.shape[-1])
+    return fold2x(y)[:, 1:-1, 1:-1]
+
+
+def _taps(kernel):
+    """A 4x4 kernel (4, 4, Cin, Cout) as (a1, a2, r1, r2, Cin, Cout), tap k = 2 a + r."""
+    return kernel.reshape(2, 2, 2, 2, *kernel.shape[2:]).transpose(0, 2, 1, 3, 4, 5)
 
 
 @jax.custom_vjp
-def col2im_2x(y):
-    """Taps y (B, H, W, 2, 2, 2, 2, C), indexed (a1, a2, r1, r2) for tap k = 2 a + r, ->
-    the transposed conv's output (B, 2H, 2W, C).
+def fold2x(y):
+    """col2im of the 4x4 stride-2 taps: y (B, H, W, 2, 2, 2, 2, C), indexed (a1, a2, r1, r2)
+    for tap k = 2 a + r, -> out (B, 2H+2, 2W+2, C), out[q] = sum over i, k with
+    2 i + k = q of y[i, k].
 
-    Input pixel i's tap k lands on row 2 i + k - 1 of the output, that is on phase r of
-    row j = i + a of the once-padded output. So each phase plane is a sum of four
-    planes of y shifted by a, and the phases interleave into the output.
-
-    The gradient is written out (:func:`_col2im_2x_grad`): the one XLA derives, a pad
-    and an add for each of the 16 taps, took a third of a training step here.
+    Row q = 2 j + r is phase r of row pair j = i + a, so each phase plane is a sum of
+    four planes of y shifted by a, and the phases interleave. Its transpose is
+    :func:`unfold2x`; both gradients are written out because the one XLA derives for
+    this sum (or for unfold's slices) is a pad and an add per tap, 16 per element,
+    which took a third of a training step here.
     """
     b, h, w = y.shape[:3]
     phases = sum(jnp.pad(y[:, :, :, a1, a2], ((0, 0), (a1, 1 - a1), (a2, 1 - a2), (0, 0), (0, 0), (0, 0)))
                  for a1 in (0, 1) for a2 in (0, 1))  # (B, H+1, W+1, r1, r2, C)
-    out = phases.transpose(0, 1, 3, 2, 4, 5).reshape(b, 2 * h + 2, 2 * w + 2, y.shape[-1])
-    return out[:, 1:-1, 1:-1]
+    return phases.transpose(0, 1, 3, 2, 4, 5).reshape(b, 2 * h + 2, 2 * w + 2, y.shape[-1])
 
 
-def _col2im_2x_grad(_, g):
-    """The transpose of :func:`col2im_2x`: each tap reads its output pixel, g (B, 2H, 2W, C)
-    -> (B, H, W, 2, 2, 2, 2, C)."""
-    b, h, w, c = g.shape[0], g.shape[1] // 2, g.shape[2] // 2, g.shape[3]
-    gp = jnp.pad(g, ((0, 0), (1, 1), (1, 1), (0, 0))).reshape(b, h + 1, 2, w + 1, 2, c)
-    gp = gp.transpose(0, 1, 3, 2, 4, 5)  # (B, H+1, W+1, r1, r2, C)
-    return (jnp.stack([jnp.stack([gp[:, a1 : a1 + h, a2 : a2 + w] for a2 in (0, 1)], 3) for a1 in (0, 1)], 3),)
+@jax.custom_vjp
+def unfold2x(x):
+    """im2col of a 4x4 stride-2 VALID conv: x (B, 2H+2, 2W+2, C) -> (B, H, W, 2, 2, 2, 2, C),
+    [i, a, r] = x[2 i + k] with k = 2 a + r: each tap reads its input pixel (the
+    transpose of :func:`fold2x`)."""
+    b, c = x.shape[0], x.shape[3]
+    h, w = x.shape[1] // 2 - 1, x.shape[2] // 2 - 1
+    pairs = x.reshape(b, h + 1, 2, w + 1, 2, c).transpose(0, 1, 3, 2, 4, 5)  # (B, H+1, W+1, r1, r2, C)
+    return jnp.stack([jnp.stack([pairs[:, a1 : a1 + h, a2 : a2 + w] for a2 in (0, 1)], 3) for a1 in (0, 1)], 3)
 
 
-col2im_2x.defvjp(lambda y: (col2im_2x(y), None), _col2im_2x_grad)
+fold2x.defvjp(lambda y: (fold2x(y), None), lambda _, g: (unfold2x(g),))
+unfold2x.defvjp(lambda x: (unfold2x(x), None), lambda _, g: (fold2x(g),))
 
 
 class Conv(nn.Module):
