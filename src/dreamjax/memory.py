@@ -4,10 +4,10 @@ XLA:CPU allocates a step's large intermediates afresh on every call. With glibc'
 defaults a block above the mmap threshold (at most 32 MiB), or one too big for a
 thread's own arena, is mapped from the OS and unmapped when freed, so the next call
 page-faults all of it in again, 4 KiB at a time. Measured on this project's 2-core
-box: a 64 MiB elementwise op faulted its 16,384 pages on every call and ran at a third
-of the speed; the training step of the paper's model (batch 64) took 570-660 ms with
-the defaults and 480-550 ms with :func:`keep_freed_memory`
-(``python -m dreamjax bench train-model`` measures both).
+box: a 64 MiB elementwise op faulted its 16,384 pages on every call and took 31-40 ms
+against 13 ms with :func:`keep_freed_memory`; the training step of the paper's model
+(batch 64) took 565-662 ms against 483-552 ms (six means of five steps each, from
+alternating processes). ``python -m dreamjax bench train-model`` measures both.
 
 :func:`keep_freed_memory` makes every thread use the main heap, never map a block on
 its own and keep up to 1 GiB of freed memory for reuse. It must run before JAX starts

@@ -128,7 +128,7 @@ def fold2x(y):
     four planes of y shifted by a, and the phases interleave. Its transpose is
     :func:`unfold2x`; both gradients are written out because the one XLA derives for
     this sum (or for unfold's slices) is a pad and an add per tap, 16 per element,
-    which took a third of a training step here.
+    which took about 30% of a training step here.
     """
     b, h, w = y.shape[:3]
     phases = sum(jnp.pad(y[:, :, :, a1, a2], ((0, 0), (a1, 1 - a1), (a2, 1 - a2), (0, 0), (0, 0), (0, 0)))
