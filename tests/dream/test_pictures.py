@@ -13,27 +13,36 @@ def _first_frames(rec):
     return {int(e): int(np.flatnonzero(rec.frame_episode == e)[0]) for e in rec.episodes}
 
 
-def _with_target_ahead_only_in(rec, episode):
-    """A copy of ``rec`` whose targets lie 2 m ahead of ``episode``'s first pose and
-    behind every other episode's first pose."""
+def _with_targets_ahead(rec, ahead: dict):
+    """A copy of ``rec`` whose targets lie ``ahead[e]`` metres ahead of episode e's first
+    pose, and 2 m behind it for episodes not in ``ahead``."""
     xy = rec.target_xy.copy()
     for e, f in _first_frames(rec).items():
         x, y, th = rec.poses[f]
-        d = 2.0 if e == episode else -2.0
+        d = ahead.get(e, -2.0)
         xy[rec.frame_episode == e] = (x + d * np.cos(th), y + d * np.sin(th))
     return dataclasses.replace(rec, target_xy=xy)
+
+
+def _picked(rec, seeds: int) -> set:
+    return {pick_episode(rec, 4, np.random.default_rng(seed)) for seed in range(seeds)}
 
 
 def test_the_picture_prefers_an_episode_that_starts_with_the_target_in_view(tiny_recording):
     rec = data.load(tiny_recording)
     assert len(rec.episodes) >= 3
     for ahead in (int(rec.episodes[0]), int(rec.episodes[-1])):
-        moved = _with_target_ahead_only_in(rec, ahead)
-        picked = {pick_episode(moved, 4, np.random.default_rng(seed)) for seed in range(8)}
-        assert picked == {ahead}
-    none_ahead = _with_target_ahead_only_in(rec, -1)  # the target behind every start: any episode will do
-    picked = {pick_episode(none_ahead, 4, np.random.default_rng(seed)) for seed in range(16)}
+        assert _picked(_with_targets_ahead(rec, {ahead: 2.0}), 8) == {ahead}
+    picked = _picked(_with_targets_ahead(rec, {}), 16)  # the target behind every start: any episode will do
     assert len(picked) > 1 and picked <= {int(e) for e in rec.episodes}
+
+
+def test_the_picture_prefers_a_target_near_enough_to_see(tiny_recording):
+    rec = data.load(tiny_recording)
+    first, last = int(rec.episodes[0]), int(rec.episodes[-1])
+    assert _picked(_with_targets_ahead(rec, {first: 2.5, last: 1.0}), 8) == {last}
+    assert _picked(_with_targets_ahead(rec, {first: 1.0, last: 2.5}), 8) == {first}
+    assert _picked(_with_targets_ahead(rec, {first: 2.5, last: 3.0}), 16) == {first, last}  # none near: either
 
 
 def test_the_picture_draws_the_episode_asked_for_and_names_a_bad_one(tiny_recording):

@@ -18,12 +18,16 @@ def _to_uint8(x) -> np.ndarray:
     return (np.clip(np.asarray(x), 0.0, 1.0) * 255).round().astype(np.uint8)
 
 
+NEAR_START_M = 1.5  # office5k_fvs: a target this close at the start covers a median 290 of 4,096 pixels, at 2-3 m 54
+
+
 def pick_episode(rec: data.Recording, steps: int, rng: np.random.Generator, episode: int | None = None) -> int | None:
     """The real episode drawn above its dream: ``episode`` if given, else a random one
     of more than ``steps`` frames, preferring those whose first frame could start an
-    offline trial (target in view, :func:`offline.start_frames`), so that the strip
-    shows whether the dream moves the target as the actions do. None if no episode is
-    long enough."""
+    offline trial (target in view, :func:`offline.start_frames`) with the target's
+    centre within ``NEAR_START_M``, then any that could start a trial, so that the
+    strip shows whether the dream moves a target large enough to see as the actions
+    do. None if no episode is long enough."""
     eps, first, counts = np.unique(rec.frame_episode, return_index=True, return_counts=True)
     length = dict(zip(eps.tolist(), counts.tolist()))
     if episode is not None:
@@ -35,11 +39,14 @@ def pick_episode(rec: data.Recording, steps: int, rng: np.random.Generator, epis
                              f"{steps} steps need {steps + 1}")
         return episode
     long = counts > steps
+    tiers = [long]
     try:
-        in_view = long & np.isin(first, offline.start_frames(rec))
+        start = long & np.isin(first, offline.start_frames(rec))
+        near = np.linalg.norm(rec.poses[first, :2] - rec.target_xy[first], axis=1) < NEAR_START_M
+        tiers = [start & near, start, long]
     except StageError:  # no poses, targets or target sizes: any long episode will do
-        in_view = long
-    chosen = eps[in_view] if in_view.any() else eps[long]
+        pass
+    chosen = next((eps[t] for t in tiers if t.any()), eps[:0])
     return int(rng.choice(chosen)) if len(chosen) else None
 
 
@@ -77,8 +84,10 @@ def dream_picture(model, params, rec: data.Recording, steps: int = 10, rows: int
         states = dream(params, s0, rec.actions[pairs][None])[0]
         dreamed = _to_uint8(decode(params, states, target))
         acts_txt = [""] + [f"{a[0]:.0f},{a[1]:.0f},{a[2]:.0f}" for a in rec.actions[pairs]]
+        away = "" if rec.poses is None or np.isnan(rec.target_xy[idx[0]]).any() else \
+            f"target {np.linalg.norm(rec.poses[idx[0], :2] - rec.target_xy[idx[0]]):.1f} m away at the start; "
         sections.append(draw.title(draw.frame_strip(real, labels=acts_txt, highlight=rec.goal[idx]),
-                                   f"real episode {e} (actions d_alpha,d_v,d_omega)"))
+                                   f"real episode {e} ({away}actions d_alpha,d_v,d_omega)"))
         mse = np.mean((dreamed / 255.0 - real[..., :3] / 255.0) ** 2, axis=(1, 2, 3))
         sections.append(draw.title(draw.frame_strip(dreamed, labels=[f"t={i} MSE {m:.4f}" for i, m in enumerate(mse)]),
                                    "dreamed from the same first image and actions (MSE against the real view above)"))
