@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dreamjax import data
-from dreamjax.dream.pictures import pick_episode
+from dreamjax.dream.pictures import pick_episode, target_distance
 
 
 def _first_frames(rec):
@@ -55,3 +55,15 @@ def test_the_picture_draws_the_episode_asked_for_and_names_a_bad_one(tiny_record
     with pytest.raises(ValueError, match=f"episode {e} has {frames} frames; {frames} steps need {frames + 1}"):
         pick_episode(rec, frames, np.random.default_rng(0), episode=e)
     assert pick_episode(rec, frames, np.random.default_rng(0)) is None  # no episode long enough: no section
+
+
+def test_the_target_distance_is_nan_where_unknown(tiny_recording):
+    loaded = data.load(tiny_recording)
+    e = int(loaded.episodes[0])
+    rec = _with_targets_ahead(loaded, {e: 1.25})
+    f = _first_frames(rec)[e]
+    assert target_distance(rec, f) == pytest.approx(1.25, abs=1e-5)
+    assert np.isnan(target_distance(dataclasses.replace(rec, poses=None), [f, f + 1])).all()
+    unknown = rec.target_xy.copy()
+    unknown[f] = np.nan
+    assert np.isnan(target_distance(dataclasses.replace(rec, target_xy=unknown), f))
