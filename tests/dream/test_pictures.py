@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from dreamjax import data
-from dreamjax.dream.pictures import pick_episode, target_distance
+from dreamjax.dream.pictures import pick_episode
+from dreamjax.evaluate.offline import target_distance
 
 
 def _first_frames(rec):

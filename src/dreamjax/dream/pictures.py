@@ -21,14 +21,6 @@ def _to_uint8(x) -> np.ndarray:
 NEAR_START_M = 1.5  # office5k_fvs: a target this close at the start covers a median 290 of 4,096 pixels, at 2-3 m 54
 
 
-def target_distance(rec: data.Recording, frames) -> np.ndarray:
-    """Metres from the robot to the target's centre at ``frames`` (NaN where unknown)."""
-    frames = np.asarray(frames)
-    if rec.poses is None:
-        return np.full(frames.shape, np.nan)
-    return np.linalg.norm(rec.poses[frames, :2] - rec.target_xy[frames], axis=-1)
-
-
 def pick_episode(rec: data.Recording, steps: int, rng: np.random.Generator, episode: int | None = None) -> int | None:
     """The real episode drawn above its dream: ``episode`` if given, else a random one
     of more than ``steps`` frames, preferring those whose first frame could start an
@@ -50,7 +42,7 @@ def pick_episode(rec: data.Recording, steps: int, rng: np.random.Generator, epis
     tiers = [long]
     try:
         start = long & np.isin(first, offline.start_frames(rec))
-        near = target_distance(rec, first) < NEAR_START_M
+        near = offline.target_distance(rec, first) < NEAR_START_M
         tiers = [start & near, start, long]
     except StageError:  # no poses, targets or target sizes: any long episode will do
         pass
@@ -92,7 +84,7 @@ def dream_picture(model, params, rec: data.Recording, steps: int = 10, rows: int
         states = dream(params, s0, rec.actions[pairs][None])[0]
         dreamed = _to_uint8(decode(params, states, target))
         acts_txt = [""] + [f"{a[0]:.0f},{a[1]:.0f},{a[2]:.0f}" for a in rec.actions[pairs]]
-        d = target_distance(rec, idx[0])
+        d = offline.target_distance(rec, idx[0])
         away = "" if np.isnan(d) else f"target {d:.1f} m away at the start; "
         sections.append(draw.title(draw.frame_strip(real, labels=acts_txt, highlight=rec.goal[idx]),
                                    f"real episode {e} ({away}actions d_alpha,d_v,d_omega)"))

@@ -114,6 +114,14 @@ def start_bearings(rec: data.Recording, frames) -> np.ndarray:
     return np.array([office.bearing(rec.poses[f], rec.target_xy[f]) for f in frames])
 
 
+def target_distance(rec: data.Recording, frames) -> np.ndarray:
+    """Metres from the robot to the target's centre at ``frames`` (NaN where unknown)."""
+    frames = np.asarray(frames)
+    if rec.poses is None:
+        return np.full(frames.shape, np.nan)
+    return np.linalg.norm(rec.poses[frames, :2] - rec.target_xy[frames], axis=-1)
+
+
 def plan_success(rec: data.Recording, frames, plans, mask) -> np.ndarray:
     """(N,) bool: does each approach plan (N, T, 3), taken for its ``mask`` (N, T)
     steps from its start frame, end at the goal (dead reckoning)?"""
@@ -167,7 +175,7 @@ def turn_sweep(model, mparams, rec: data.Recording, s0, frames, alphas, horizon:
     corr = np.corrcoef(alphas[pick], bearing)[0, 1] if np.std(alphas[pick]) > 0 else 0.0
     straight = int(np.argmin(np.abs(alphas)))
     picked = success[pick, np.arange(len(frames))]
-    dist = np.linalg.norm(rec.target_xy[frames] - rec.poses[frames, :2], axis=1)
+    dist = target_distance(rec, frames)
     by_distance = []
     for lo, hi in zip(SWEEP_DISTANCES_M, SWEEP_DISTANCES_M[1:] + (None,)):
         m = (dist >= lo) & (dist < (np.inf if hi is None else hi))
