@@ -1,18 +1,20 @@
 import json
 import os
 
+import pytest
+
 from experiments import table2_state_models
 
 from tests.conftest import TINY_MODEL
 
 
-def test_table2_trains_each_seed_and_reports_the_spread(tiny_recording, tmp_path, capsys):
+def test_table2_trains_each_seed_and_reports_the_spread(tiny_recording, eval_recording, tmp_path, capsys):
     runs = str(tmp_path / "table2")
     os.makedirs(runs)
     earlier = {"linear": [{"seed": 0, "D2": 0.5}]}  # a row from an earlier invocation
     json.dump(earlier, open(os.path.join(runs, "table2.json"), "w"))
     argv = ["--data", tiny_recording, "--runs", runs, "--variants", "conv", "--seeds", "0,1", "--epochs", "1",
-            "--set", *TINY_MODEL]
+            "--eval-data", eval_recording, "--set", *TINY_MODEL]
     table2_state_models.main(argv)
     table = json.load(open(os.path.join(runs, "table2.json")))
     assert table["linear"] == earlier["linear"]  # variants not run this time keep their rows
@@ -24,4 +26,22 @@ def test_table2_trains_each_seed_and_reports_the_spread(tiny_recording, tmp_path
     for seed in (0, 1):
         cfg = json.load(open(os.path.join(runs, f"conv_seed{seed}", "config.json")))["config"]
         assert cfg["seed"] == seed and cfg["train"]["epochs"] == 1
-    assert "+-" in capsys.readouterr().out
+        other = rows[seed]["eval_data"]  # every model also scored on all of the second recording
+        assert other["data"] == eval_recording and other["evaluated_on"].startswith("all episodes")
+        assert other["pairs"] == 6 * 3 and other["D2"] != rows[seed]["D2"]
+    out = capsys.readouterr().out
+    assert "+-" in out and "D2 office_eval" in out
+
+
+def test_table2_refuses_to_score_on_the_training_recording(tiny_recording, tmp_path):
+    with pytest.raises(SystemExit):
+        table2_state_models.main(["--data", tiny_recording, "--eval-data", tiny_recording + "/",
+                                  "--runs", str(tmp_path)])
+    assert os.listdir(tmp_path) == []  # nothing trained
+
+
+def test_paired_difference_with_conv_matches_by_seed():
+    conv = [{"seed": 0, "D2": 0.25}, {"seed": 1, "D2": 0.30}]
+    linear = [{"seed": 1, "D2": 0.32}, {"seed": 0, "D2": 0.24}, {"seed": 5, "D2": 9.0}]  # seed 5: conv has none
+    assert table2_state_models.paired(linear, conv, lambda m: m["D2"]) == "+0.0050 +- 0.0150 (1 of 2)"
+    assert table2_state_models.paired([{"seed": 5, "D2": 0.1}], conv, lambda m: m["D2"]).startswith("n/a")
