@@ -61,7 +61,7 @@ def main(argv=None):
               f"{col('goal_recall', 7)} {col('followed')}"
               + (f" {spread([m['eval_data']['D2'] for m in ms]):>15}" if other else "")
               + f"   {PAPER[v][0]:.2f}, {PAPER[v][1]:.3f}")
-    if len(seeds) > 1 and "conv" in rows:
+    if len(seeds) > 1 and "conv" in rows and len(rows) > 1:
         print("\nD2 minus conv's D2 at the same seed (mean +- std; seeds where it is above zero):")
         for v in (v for v in rows if v != "conv"):
             print(f"{v:<16} held-out {paired(rows[v], rows['conv'], lambda m: m['D2'])}"

@@ -31,6 +31,7 @@ def test_table2_trains_each_seed_and_reports_the_spread(tiny_recording, eval_rec
         assert other["pairs"] == 6 * 3 and other["D2"] != rows[seed]["D2"]
     out = capsys.readouterr().out
     assert "+-" in out and "D2 office_eval" in out
+    assert "minus conv" not in out  # no other variant to compare with conv
 
 
 def test_table2_refuses_to_score_on_the_training_recording(tiny_recording, tmp_path):
