@@ -50,7 +50,7 @@ def main(argv=None):
     rows = {}
     for v in args.variants.split(","):
         rows[v] = [train_and_evaluate(args, v, seed) for seed in seeds]
-    other = os.path.basename(os.path.normpath(args.eval_data))
+    other = eval_name(args.eval_data)
     print(f"\n{'model':<16} {'D1':>13} {'D2':>13} {'recon':>7} {'goal P':>7} {'goal R':>7} {'followed':>13}"
           + (f" {'D2 ' + other:>15}" if other else "") + "   paper D1, D2"
           + f"   ({len(seeds)} seed{'s' * (len(seeds) > 1)}: mean +- std)")
@@ -71,6 +71,11 @@ def main(argv=None):
     table.update(rows)  # variants not run this time keep their rows
     with open(path, "w") as fh:
         json.dump(table, fh, indent=2)
+
+
+def eval_name(path: str) -> str:
+    """The --eval-data recording's name: its column header and ``eval_<name>.json``."""
+    return os.path.basename(os.path.normpath(path))
 
 
 def spread(values) -> str:
@@ -104,7 +109,7 @@ def train_and_evaluate(args, variant: str, seed: int) -> dict:
     views = m.get("dream_views")  # None without a decoder
     row = {"seed": seed, **m, "followed": views[max(views, key=int)]["followed"] if views else None}
     if args.eval_data:
-        other = os.path.join(out, f"eval_{os.path.basename(os.path.normpath(args.eval_data))}.json")
+        other = os.path.join(out, f"eval_{eval_name(args.eval_data)}.json")
         run("evaluate-model", "--model", out, "--data", args.eval_data, "--json", other)
         row["eval_data"] = {k: v for k, v in json.load(open(other)).items() if k != "dream_views"}
     return row
