@@ -12,7 +12,7 @@ how much of the change of view the decoded dream draws at its longest horizon
 ``--eval-data`` also scores every model on all episodes of a second recording, the
 same pairs for every seed. With several seeds, each variant's D2 is also compared
 with conv's at the same seed, whose model saw the same split: the
-mean +- std of the difference and at how many seeds it is above zero.
+mean +- std of the difference, at how many seeds it is above zero, and the paired t.
 Finished runs are kept and reused, interrupted ones resumed. Standard-ImageNet needs a
 pretrained extractor file: ``--variants imagenet --set model.features=PATH.npz``.
 """
@@ -85,12 +85,16 @@ def spread(values) -> str:
 
 
 def paired(rows, conv_rows, d2) -> str:
-    """The difference d2(row) - d2(conv's row) over the seeds both have, as 'mean +- std (k of n)'."""
+    """The difference d2(row) - d2(conv's row) over the n seeds both have, as
+    'mean +- std (k of n; paired t T, n-1 df)', k the seeds where it is above zero and
+    T = mean / (s / sqrt(n)) with s the sample std (no t for one seed or no spread)."""
     conv = {r["seed"]: d2(r) for r in conv_rows}
     diff = np.array([d2(r) - conv[r["seed"]] for r in rows if r["seed"] in conv])
     if not len(diff):
         return "n/a (no common seeds)"
-    return f"{diff.mean():+.4f} +- {diff.std():.4f} ({(diff > 0).sum()} of {len(diff)})"
+    n, s = len(diff), diff.std(ddof=1) if len(diff) > 1 else 0.0
+    t = f"; paired t {diff.mean() / (s / np.sqrt(n)):.2f}, {n - 1} df" if s > 0 else ""
+    return f"{diff.mean():+.4f} +- {diff.std():.4f} ({(diff > 0).sum()} of {n}{t})"
 
 
 def train_and_evaluate(args, variant: str, seed: int) -> dict:

@@ -1,4 +1,5 @@
 import json
+import operator
 import os
 
 import pytest
@@ -44,5 +45,7 @@ def test_table2_refuses_to_score_on_the_training_recording(tiny_recording, tmp_p
 def test_paired_difference_with_conv_matches_by_seed():
     conv = [{"seed": 0, "D2": 0.25}, {"seed": 1, "D2": 0.30}]
     linear = [{"seed": 1, "D2": 0.32}, {"seed": 0, "D2": 0.24}, {"seed": 5, "D2": 9.0}]  # seed 5: conv has none
-    assert table2_state_models.paired(linear, conv, lambda m: m["D2"]) == "+0.0050 +- 0.0150 (1 of 2)"
-    assert table2_state_models.paired([{"seed": 5, "D2": 0.1}], conv, lambda m: m["D2"]).startswith("n/a")
+    d2 = operator.itemgetter("D2")
+    assert table2_state_models.paired(linear, conv, d2) == "+0.0050 +- 0.0150 (1 of 2; paired t 0.33, 1 df)"
+    assert table2_state_models.paired([{"seed": 5, "D2": 0.1}], conv, d2).startswith("n/a")
+    assert table2_state_models.paired([{"seed": 1, "D2": 0.31}], conv, d2) == "+0.0100 +- 0.0000 (1 of 1)"  # no t
