@@ -31,14 +31,15 @@ def _gap(text: str) -> tuple[float, float]:
 
 
 def cmd_collect(args):
+    from dreamjax import recipes
     from dreamjax.world import collect
 
     given = dict(episodes=args.episodes, steps=args.steps, seed=args.seed, image_size=args.image_size,
                  targets=args.targets, obstacle=args.obstacle or None, actuation_noise=args.actuation_noise,
                  near_fraction=args.near_fraction, far_fraction=args.far_fraction, far_gap=args.far_gap,
                  smooth=args.smooth, straight_fraction=args.straight_fraction, straight_run=args.straight_run,
-                 segmentation=args.segmentation or None)
-    cfg = collect.CollectConfig(**{k: v for k, v in given.items() if v is not None})
+                 segmentation=args.segmentation)
+    cfg = recipes.collect_config(args.recipe, **{k: v for k, v in given.items() if v is not None})
     m = collect.collect(args.out, cfg, workers=args.workers, progress=not args.quiet)
     s = m["stats"]
     rate = s["frames_per_s_last_run"]
@@ -66,19 +67,20 @@ def cmd_show(args):
 
 def cmd_train_model(args):
     from dreamjax import config as C
+    from dreamjax import recipes
     from dreamjax.dream import train
 
     if args.resume and os.path.exists(os.path.join(args.out, "config.json")):
         saved = train.read_json(os.path.join(args.out, "config.json"))["config"]
         cfg = C.from_dict(train.DreamConfig, saved)
-        if args.data or any(not o.startswith("train.transition_epochs=") for o in args.overrides):
-            raise ValueError("--resume continues a run with its own config: give no --data, and no --set but "
-                             "train.transition_epochs=N (to add transition epochs to a trained run)")
+        if args.data or args.recipe or any(not o.startswith("train.transition_epochs=") for o in args.overrides):
+            raise ValueError("--resume continues a run with its own config: give no --data or --recipe, and no "
+                             "--set but train.transition_epochs=N (to add transition epochs to a trained run)")
         cfg = C.apply_overrides(cfg, args.overrides)
     else:
         if not args.data:
             raise ValueError("--data is required for a new run")
-        cfg = C.apply_overrides(train.DreamConfig(data=args.data), args.overrides)
+        cfg = recipes.model_config(args.recipe, args.data, args.overrides)
     last = train.train(args.out, cfg, resume=args.resume, progress=not args.quiet)
     print(f"{args.out}: trained {last.get('epoch', 0)} epochs; last val losses {last.get('val')}")
 
@@ -199,10 +201,22 @@ def _seeds(text: str) -> list:
         raise ValueError(f"--seeds takes comma-separated integers, e.g. 0,1,2; got {text!r}") from None
 
 
+def _model_recipe(model: str) -> str | None:
+    """The recipe a train-model run was trained with ('paper' where none is recorded: its
+    fields are the defaults), or None where ``model`` holds no run."""
+    from dreamjax.dream import train
+
+    path = os.path.join(model, "config.json")
+    if not os.path.exists(path):
+        return None
+    return train.read_json(path).get("config", {}).get("recipe") or "paper"  # no recipe recorded: the defaults
+
+
 def cmd_learn(args):
     import numpy as np
 
     from dreamjax import config as C
+    from dreamjax import recipes
     from dreamjax.dream import train
     from dreamjax.learn import common, run
 
@@ -210,14 +224,15 @@ def cmd_learn(args):
     saved = next((os.path.join(args.out, f) for f in ("config.json", run.SWEEP_FILE)
                   if os.path.exists(os.path.join(args.out, f))), None)
     if args.resume and saved:
-        if args.overrides or args.model or args.algo or args.task or args.starts or args.seeds:
+        if args.overrides or args.model or args.algo or args.task or args.starts or args.seeds or args.recipe:
             raise ValueError("--resume continues a run with its own config: give only --out")
         record = train.read_json(saved)
         cfg, seeds = C.from_dict(common.LearnConfig, record["config"]), record.get("seeds")
     else:
         given = {k: v for k, v in dict(model=args.model, algo=args.algo, task=args.task, starts=args.starts).items()
                  if v is not None}
-        cfg = C.apply_overrides(common.LearnConfig(**given), args.overrides)
+        name = args.recipe or (args.model and _model_recipe(args.model))
+        cfg = recipes.learn_config(name, args.overrides, **given)
     if seeds is None:
         runs = [(args.out, run.learn(args.out, cfg, resume=args.resume, progress=not args.quiet))]
     else:
@@ -236,66 +251,12 @@ def cmd_learn(args):
 
 
 def cmd_evaluate(args):
-    from dreamjax import data, draw
-    from dreamjax.dream import metrics, train
-    from dreamjax.evaluate import common, offline, online
-    from dreamjax.learn import run
+    from dreamjax.evaluate import run
 
-    cfg, model, mparams, policy, pparams = run.load_policy(args.policy)
-    mrun = run.model_path(args.policy)
-    mcfg = model.cfg
-    if args.mode == "offline":
-        if args.targets or args.obstacle or args.export or args.precision != "float32" or args.dream_replay:
-            raise ValueError("--targets, --obstacle, --export, --precision and --dream-replay are for --mode online; "
-                             "offline dreams on the recording's frames")
-        model_cfg = train.load_run_config(mrun)[0]
-        root = args.data or model_cfg.data
-        rec = train.model_inputs(data.load(root), mcfg)
-        rec, which = metrics.held_out(rec, model_cfg, train.read_json(os.path.join(mrun, "config.json")))
-        result, kept = offline.evaluate(model, mparams, policy, pparams, rec, cfg.task, args.trials, args.seed,
-                                         reach=cfg.reach)
-        result.update({"data": root, "evaluated_on": which})
-        tag, layout = os.path.basename(os.path.normpath(root)), rec.manifest.get("world", {})
-    else:
-        from dreamjax.world import office
-
-        targets = args.targets or office.SEEN_TARGETS
-        if args.export and args.dream_replay:
-            raise ValueError("--dream-replay dreams with the JAX model; leave out --export")
-        replay = online.dream_replay(model, mparams, policy, pparams, cfg.task) if args.dream_replay else None
-        if args.export:
-            decide = online.export_decider(args.export, args.precision)
-        else:
-            decide = online.jax_decider(model, mparams, policy, pparams, args.seed, args.precision, cfg.reach)
-        result = online.evaluate(decide, cfg.task, args.trials, args.seed, targets, args.obstacle, mcfg.image_size,
-                                 occupancy=mcfg.variant == "occupancy", progress=not args.quiet, replay=replay)
-        result.update({"targets": list(targets), "obstacle": args.obstacle, "through_export": args.export,
-                       "precision": args.precision})
-        tag = {office.SEEN_TARGETS: "seen", office.UNSEEN_TARGETS: "unseen"}.get(tuple(targets), "custom")
-        tag += "_obstacle" if args.obstacle else ""
-        layout = office.room_layout()
-    result.update({"policy": args.policy, "algo": cfg.algo, "seed": args.seed, "policy_seed": cfg.seed})
-    out_json = args.json or os.path.join(args.policy, f"eval_{args.mode}_{cfg.task}_{tag}.json")
-    out_png = args.plot or os.path.splitext(out_json)[0] + ".png"
-    data.write_json(out_json, result)
-    draw.save(out_png, common.trajectory_picture(result, layout, f"{cfg.algo} {cfg.task} {args.mode} ({tag})"))
-    written = [out_json, out_png]
-    if args.mode == "offline":
-        written.append(os.path.splitext(out_png)[0] + "_dreams.png")
-        draw.save(written[-1], offline.dream_vs_real(model, mparams, rec, result, kept))
-    extra = f", mean final gap {result['mean_distance_m']:.2f} m"
-    dreamed = ""
-    if "dream_goal_rate" in result:
-        dreamed = (f"; the dream's goal stopped {100 * result['dream_goal_rate']:.1f}% of the trials, "
-                   f"{100 * result['false_goal_rate']:.1f}% short of the target")
-    print(f"{args.policy}: {args.mode} {cfg.task}: success {100 * result['success_rate']:.1f}% of "
-          f"{result['trials']} trials{extra}, {result['mean_steps']:.1f} steps on average{dreamed}")
-    if "dream_action_gap" in result:
-        da, dv, dw = result["dream_action_gap"]
-        print(f"in the dream along the same paths the state is {100 * result['dream_state_gap']:.0f}% of its norm "
-              f"from the real frames' encodings, and the policy's actions differ by {da:.1f} deg, {dv:.1f} cm, "
-              f"{dw:.1f} deg per step on average")
-    print("wrote " + ", ".join(written))
+    result = run.evaluate_policy(args.policy, args.mode, args.trials, args.seed, args.data, args.targets,
+                                 args.obstacle, args.export, args.precision, args.dream_replay, args.json, args.plot,
+                                 args.recipe, progress=not args.quiet)
+    print(run.format_result(result))
 
 
 def cmd_export(args):
@@ -305,6 +266,19 @@ def cmd_export(args):
     n = len(meta["arrays"])
     print(f"wrote {args.out} ({n} arrays) and {os.path.splitext(args.out)[0]}.json; run it on the robot with "
           f"`python -m dreamjax.robot --weights {args.out} --camera 0`")
+
+
+def cmd_quickstart(args):
+    from dreamjax import quickstart
+
+    summary = quickstart.quickstart(args.out, recipe=args.recipe or "quick", seed=args.seed, progress=not args.quiet)
+    print(quickstart.format_summary(summary))
+
+
+def cmd_recipes(args):
+    from dreamjax import recipes
+
+    print(recipes.format_list(recipes.describe()))
 
 
 def cmd_bench(args):
@@ -340,6 +314,13 @@ def cmd_bench(args):
         data.write_json(args.json, r)
 
 
+def _recipe_argument(p: argparse.ArgumentParser, default: str) -> None:
+    from dreamjax import recipes
+
+    p.add_argument("--recipe", choices=list(recipes.RECIPES),
+                   help=f"named settings (python -m dreamjax recipes; {default})")
+
+
 def _run_arguments(p: argparse.ArgumentParser, example: str) -> None:
     """--set, --resume and --quiet, shared by the stages that write a run folder."""
     p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="FIELD=VALUE",
@@ -355,8 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("collect", help="record random-action episodes in the PyBullet office",
                        description="Record random-action episodes in the PyBullet office (paper Section 6.1).")
     p.add_argument("--out", required=True, help="recording folder, e.g. data/office")
-    p.add_argument("--episodes", type=int, help="episodes to record (default 400)")
-    p.add_argument("--steps", type=int, help="actions per episode (default 100)")
+    p.add_argument("--episodes", type=int, help="episodes to record (approach: 250; paper: 400)")
+    p.add_argument("--steps", type=int, help="actions per episode (approach: 20; paper: 100)")
     p.add_argument("--seed", type=int, help="default 0")
     p.add_argument("--image-size", type=int, help="frame side in pixels (default 64; 32, 128, 256 ...)")
     p.add_argument("--targets", type=_targets, default=None,
@@ -364,19 +345,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--obstacle", action="store_true", help="a standing pipe between robot and target (Table VIII)")
     p.add_argument("--actuation-noise", type=float, help="relative actuation noise (default 0: off)")
     p.add_argument("--near-fraction", type=float,
-                   help="fraction of episodes that start near the target, for goal examples (default 0.8)")
+                   help="fraction of episodes that start near the target, for goal examples (approach: 0.2; paper: 0.8)")
     p.add_argument("--far-fraction", type=float,
-                   help="fraction of episodes that start --far-gap from the target, facing it (default 0)")
+                   help="fraction of episodes that start --far-gap from the target, facing it (approach: 0.5; paper: 0)")
     p.add_argument("--far-gap", type=_gap,
                    help="LO,HI: the far starts' gap between robot and target edges in metres (default 0.5,3)")
     p.add_argument("--smooth", type=float, help="correlation of successive random actions in [0, 1) (default 0)")
     p.add_argument("--straight-fraction", type=float,
-                   help="share of steps in runs of near-straight driving, in [0, 1) (default 0: uniform actions)")
+                   help="share of steps in runs of near-straight driving, in [0, 1) (approach: 0.4; paper: 0, uniform)")
     p.add_argument("--straight-run", type=float, help="mean length of a straight run in steps (default 5)")
-    p.add_argument("--segmentation", action="store_true",
-                   help="also record per-pixel class masks (room/furniture/target/obstacle) for the occupancy baseline")
+    p.add_argument("--segmentation", action=argparse.BooleanOptionalAction, default=None,
+                   help="also record per-pixel class masks (room/furniture/target/obstacle), for the target-weighted "
+                        "reconstruction and the occupancy baseline (approach: on; paper: off)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _recipe_argument(p, "default: approach; the options above replace its fields")
     p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser("import-recording", help="import a real robot's video/frames + CSVs",
@@ -406,6 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", help="recording folder")
     p.add_argument("--out", required=True, help="run folder, e.g. runs/conv")
     _run_arguments(p, "model.variant=linear train.epochs=20 train.batch=64 seed=1")
+    _recipe_argument(p, "default: approach; --set applies on top")
     p.set_defaults(func=cmd_train_model)
 
     p = sub.add_parser("evaluate-model", help="D1, D2, reconstruction error, goal precision/recall",
@@ -447,6 +431,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", help="comma-separated seeds learned in one compiled program, one after another, into "
                    "OUT/seed_N (one policy run folder each), e.g. 0,1,2")
     _run_arguments(p, "rl.iterations=2000 rl.lr=0.01 cmaes.population=128 seed=1")
+    _recipe_argument(p, "default: the model's; --algo, --task, --starts and --set apply on top")
     p.set_defaults(func=cmd_learn)
 
     p = sub.add_parser("evaluate", help="evaluate a policy offline (dead reckoning) or online (closed loop)",
@@ -454,7 +439,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "dead reckoning, or online in the PyBullet office.")
     p.add_argument("--policy", required=True, help="learn run folder, e.g. runs/conv-ac")
     p.add_argument("--mode", choices=["offline", "online"], default="offline")
-    p.add_argument("--trials", type=int, default=500)
+    p.add_argument("--trials", type=int, help="trials (default: the recipe's, 500 offline and 100 online)")
+    _recipe_argument(p, "default: the policy's")
     p.add_argument("--data", help="offline: recording with poses (default: the model's validation episodes)")
     p.add_argument("--targets", type=_targets, default=None,
                    help="online: 'seen' (default), 'unseen', or comma-separated names / URDF paths")
@@ -481,6 +467,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help="its train-model run folder (checked against the one it was learned in)")
     p.add_argument("--out", required=True, help="weights file, e.g. policy.npz (the .json goes beside it)")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("quickstart", help="the main job: record, train, learn, evaluate, export, drive the robot",
+                       description="Every stage once with one recipe: record 5,000 random actions in the office, train "
+                                   "the dreaming model, learn an approach policy in the dream, evaluate it offline and "
+                                   "online against constant forward, export it and drive it through dreamjax.robot.")
+    p.add_argument("--out", default="runs/quickstart", help="folder for every stage's output (default runs/quickstart)")
+    p.add_argument("--seed", type=int, default=0, help="seeds the recordings, the model, the learner and the trials")
+    _recipe_argument(p, "default: quick")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_quickstart)
+
+    p = sub.add_parser("recipes", help="list the named recipes and the fields in which each differs from the paper",
+                       description="The recipes every stage takes with --recipe NAME (dreamjax/recipes.py).")
+    p.set_defaults(func=cmd_recipes)
 
     p = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)",
                        description="Benchmarks; each compares forms measured in the same process.")

@@ -93,10 +93,15 @@ class TrainConfig:
 
 @dataclasses.dataclass(frozen=True)
 class DreamConfig:
+    """``python -m dreamjax train-model``: the model, its training, the seed, the
+    recording ``data``; ``recipe`` names the recipe the fields were resolved from
+    (``dreamjax.recipes``; "" for none: the paper's defaults)."""
+
     model: ModelConfig = ModelConfig()
     train: TrainConfig = TrainConfig()
     seed: int = 0
     data: str = ""
+    recipe: str = ""
 
 
 DIVERGED = 1000.0  # a step loss this many times the first epoch's mean stops the run, as a NaN does

@@ -88,7 +88,8 @@ class LearnConfig:
     recorded frames where P puts the target in view, as the approach trials start
     (``learn.run.real_bank``; beyond the paper); ``init_std``, the sampling sigma
     (pre-squash) the actor of REINFORCE and actor-critic starts from; it is learned
-    from there (``policy.init_actor``; the paper does not give it)."""
+    from there (``policy.init_actor``; the paper does not give it); ``recipe`` names
+    the recipe the fields were resolved from (``dreamjax.recipes``; "" for none)."""
 
     model: str = ""
     algo: str = "actor-critic"
@@ -107,6 +108,7 @@ class LearnConfig:
     rl: RLConfig = RLConfig()
     cmaes: CMAESConfig = CMAESConfig()
     mpc: MPCConfig = MPCConfig()
+    recipe: str = ""
 
     def __post_init__(self):
         if self.algo not in ALGOS:

@@ -1,0 +1,92 @@
+"""Evaluate a learned policy run (paper Section 6.4) and write its result files.
+
+``evaluate_policy`` is what ``python -m dreamjax evaluate`` and the quickstart call:
+offline from a recording's frames with dead reckoning (``offline``), or online in the
+PyBullet office (``online``); it writes ``<policy>/eval_<mode>_<task>_<tag>.json``
+and the trajectory picture beside it, and returns the result with those paths.
+"""
+
+from __future__ import annotations
+
+import os
+
+from dreamjax import data, draw, recipes
+from dreamjax.dream import metrics, train
+from dreamjax.evaluate import common, offline, online
+from dreamjax.learn import run
+
+
+def evaluate_policy(policy_run: str, mode: str = "offline", trials: int | None = None, seed: int = 0,
+                    data_root: str | None = None, targets=None, obstacle: bool = False, export: str | None = None,
+                    precision: str = "float32", dream_replay: bool = False, json_path: str | None = None,
+                    plot: str | None = None, recipe: str | None = None, progress: bool = True) -> dict:
+    """Evaluate ``policy_run``; ``trials`` None takes the recipe's (the policy's own
+    recipe unless ``recipe`` names one). Returns the result dict with ``written``, the
+    files it wrote. Nothing is written for an invalid request."""
+    if mode not in ("offline", "online"):
+        raise ValueError(f"mode must be 'offline' or 'online', got {mode!r}")
+    cfg, model, mparams, policy, pparams = run.load_policy(policy_run)
+    ecfg = recipes.evaluate_config(recipe or cfg.recipe or "paper")
+    trials = trials if trials is not None else getattr(ecfg, f"{mode}_trials")
+    if trials < 1:
+        raise ValueError(f"--trials must be >= 1, got {trials}")
+    mrun = run.model_path(policy_run)
+    mcfg = model.cfg
+    if mode == "offline":
+        if targets or obstacle or export or precision != "float32" or dream_replay:
+            raise ValueError("--targets, --obstacle, --export, --precision and --dream-replay are for --mode online; "
+                             "offline dreams on the recording's frames")
+        model_cfg = train.load_run_config(mrun)[0]
+        root = data_root or model_cfg.data
+        rec = train.model_inputs(data.load(root), mcfg)
+        rec, which = metrics.held_out(rec, model_cfg, train.read_json(os.path.join(mrun, "config.json")))
+        result, kept = offline.evaluate(model, mparams, policy, pparams, rec, cfg.task, trials, seed,
+                                         reach=cfg.reach)
+        result.update({"data": root, "evaluated_on": which})
+        tag, layout = os.path.basename(os.path.normpath(root)), rec.manifest.get("world", {})
+    else:
+        from dreamjax.world import office
+
+        targets = tuple(targets or office.SEEN_TARGETS)
+        if export and dream_replay:
+            raise ValueError("--dream-replay dreams with the JAX model; leave out --export")
+        replay = online.dream_replay(model, mparams, policy, pparams, cfg.task) if dream_replay else None
+        if export:
+            decide = online.export_decider(export, precision)
+        else:
+            decide = online.jax_decider(model, mparams, policy, pparams, seed, precision, cfg.reach)
+        result = online.evaluate(decide, cfg.task, trials, seed, targets, obstacle, mcfg.image_size,
+                                 occupancy=mcfg.variant == "occupancy", progress=progress, replay=replay)
+        result.update({"targets": list(targets), "obstacle": obstacle, "through_export": export,
+                       "precision": precision})
+        tag = {office.SEEN_TARGETS: "seen", office.UNSEEN_TARGETS: "unseen"}.get(targets, "custom")
+        tag += "_obstacle" if obstacle else ""
+        layout = office.room_layout()
+    result.update({"policy": policy_run, "algo": cfg.algo, "seed": seed, "policy_seed": cfg.seed})
+    out_json = json_path or os.path.join(policy_run, f"eval_{mode}_{cfg.task}_{tag}.json")
+    out_png = plot or os.path.splitext(out_json)[0] + ".png"
+    draw.save(out_png, common.trajectory_picture(result, layout, f"{cfg.algo} {cfg.task} {mode} ({tag})"))
+    written = [out_json, out_png]
+    if mode == "offline":
+        written.append(os.path.splitext(out_png)[0] + "_dreams.png")
+        draw.save(written[-1], offline.dream_vs_real(model, mparams, rec, result, kept))
+    data.write_json(out_json, result)
+    return {**result, "mode": mode, "task": cfg.task, "written": written}
+
+
+def format_result(result: dict) -> str:
+    """The lines ``python -m dreamjax evaluate`` prints for a result of :func:`evaluate_policy`."""
+    dreamed = ""
+    if "dream_goal_rate" in result:
+        dreamed = (f"; the dream's goal stopped {100 * result['dream_goal_rate']:.1f}% of the trials, "
+                   f"{100 * result['false_goal_rate']:.1f}% short of the target")
+    lines = [f"{result['policy']}: {result['mode']} {result['task']}: success {100 * result['success_rate']:.1f}% of "
+             f"{result['trials']} trials, mean final gap {result['mean_distance_m']:.2f} m, "
+             f"{result['mean_steps']:.1f} steps on average{dreamed}"]
+    if "dream_action_gap" in result:
+        da, dv, dw = result["dream_action_gap"]
+        lines.append(f"in the dream along the same paths the state is {100 * result['dream_state_gap']:.0f}% of its "
+                     f"norm from the real frames' encodings, and the policy's actions differ by {da:.1f} deg, "
+                     f"{dv:.1f} cm, {dw:.1f} deg per step on average")
+    lines.append("wrote " + ", ".join(result["written"]))
+    return "\n".join(lines)

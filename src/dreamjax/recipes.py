@@ -1,0 +1,203 @@
+"""Recipes: named, frozen settings for every stage (collect, train-model, learn, evaluate).
+
+A recipe names the fields in which it differs from the paper's settings (the config
+dataclasses' defaults, Appendix A/B); ``--set field=value`` applies on top, and the
+run folder's ``config.json`` records the recipe's name in ``recipe`` beside every
+resolved field:
+
+    cfg = model_config("approach", data="data/office5k", overrides=["seed=1"])
+
+``python -m dreamjax recipes`` lists them. ``DEFAULT`` is the recommended recipe, not
+the paper's; ``learn`` and ``evaluate`` default to the recipe their model was
+trained with.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+from typing import Mapping
+
+from dreamjax import config as C
+
+
+def _frozen(d: dict) -> Mapping:
+    return types.MappingProxyType(dict(d))
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluateConfig:
+    """How many trials the evaluations run (paper Section 6.4: 500 offline); ``eval_*``
+    the held-out recording the offline trials start from (its seed is the run's seed
+    + ``eval_seed_offset``): every start a far-from-target random episode."""
+
+    offline_trials: int = 500
+    online_trials: int = 100
+    eval_episodes: int = 100
+    eval_steps: int = 20
+    eval_near_fraction: float = 0.0
+    eval_seed_offset: int = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+    """``summary``: one line; ``doc``: what it is for and what was measured with it;
+    ``collect`` CollectConfig fields, ``model`` dotted DreamConfig fields, ``learn``
+    dotted LearnConfig fields (the learner the main job uses among them, ``algo``),
+    ``evaluate`` EvaluateConfig fields; each only where it differs from the paper."""
+
+    name: str
+    summary: str
+    doc: str
+    collect: Mapping = dataclasses.field(default_factory=dict)
+    model: Mapping = dataclasses.field(default_factory=dict)
+    learn: Mapping = dataclasses.field(default_factory=dict)
+    evaluate: Mapping = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        for stage in STAGES:
+            object.__setattr__(self, stage, _frozen(getattr(self, stage)))
+
+    def fields(self) -> dict:
+        """Every field the recipe sets, as ``{"stage": {"field": value}}``."""
+        return {stage: dict(getattr(self, stage)) for stage in STAGES if getattr(self, stage)}
+
+
+STAGES = ("collect", "model", "learn", "evaluate")
+
+# The collection that teaches approaching (5,000 actions): far starts facing the
+# target, straight-driving runs, masks for the target-weighted reconstruction.
+_APPROACH_COLLECT = {"episodes": 250, "steps": 20, "near_fraction": 0.2, "far_fraction": 0.5,
+                     "straight_fraction": 0.4, "segmentation": True}
+
+# The `fvs_gsvpsc_t` model: target-weighted pixels, 8-step open-loop rollouts, the
+# target head P (position and in view), goal shaping of the dream, pose-change action
+# input, standing still and composed actions, then 8 transition-only epochs.
+_APPROACH_MODEL = {
+    "train.goal_pos_weight": 1.0, "train.kl_weight": 0.01, "train.target_weight": 10.0,
+    "train.rollout_steps": 8, "train.clip_norm": 1000.0, "train.batch": 16, "train.epochs": 16,
+    "train.lr_decay_every": 12, "train.target_pos_weight": 3000.0, "model.transition_residual": True,
+    "train.goal_shapes_dream": True, "train.goal_weight": 100.0, "train.target_view_weight": 100.0,
+    "model.action_input": "pose", "train.still_weight": 50.0, "train.compose_weight": 0.5,
+    "train.transition_epochs": 8,
+}
+
+# Actor-critic with a critic baseline (lambda = 1, no bootstrap at the horizon), the
+# actor starting near driving straight with a narrow sigma, goals counted only where
+# P agrees within 0.9 m, real starts; CMA-ES scores 32 dreams per candidate.
+_APPROACH_LEARN = {
+    "algo": "actor-critic", "starts": "real", "reach": 0.9, "rl.lr": 0.001, "rl.iterations": 400,
+    "init_action": (0.0, 19.0, 0.0), "init_std": 0.1, "rl.lam": 1.0, "rl.bootstrap": False,
+    "cmaes.trajectories": 32,
+}
+
+PAPER = Recipe(
+    name="paper",
+    summary="the paper's settings exactly (Appendix A/B): uniform random actions, 40,000 of them",
+    doc="""The paper's recording (400 episodes of 100 uniform random actions), model
+    (conv state, 20 epochs at batch 64) and learner (actor-critic from combined
+    starts, Appendix B). Its model draws the rooms' walls but loses small targets
+    after a step or two, and in its dream the learners do not beat driving straight
+    (docs/learning.md).""",
+)
+
+APPROACH = Recipe(
+    name="approach",
+    summary="the best approach pipeline: 5,000 actions with far starts and straight runs, the fvs_gsvpsc_t model",
+    doc="""Measured on office recordings of 5,000 actions (docs/learning.md): actor-critic
+    60.8% +- 6.1 offline over learner seeds 0-4 against constant forward's 44.2%, and
+    54-63% online at seen targets against 30%. The model trains in about 30 minutes on
+    a 2-core CPU.""",
+    collect=_APPROACH_COLLECT,
+    model=_APPROACH_MODEL,
+    learn=_APPROACH_LEARN,
+)
+
+QUICK = Recipe(
+    name="quick",
+    summary="the approach pipeline with a shorter model schedule, for the quickstart's 15-minute budget",
+    doc="""The approach recipe's recording and learner with 6 joint epochs, 2 transition-only
+    epochs and 4-step rollouts instead of 16, 8 and 8 (docs/learning.md has what it
+    costs and what it keeps).""",
+    collect=_APPROACH_COLLECT,
+    model=({**_APPROACH_MODEL, "train.rollout_steps": 4, "train.epochs": 6, "train.lr_decay_every": 4,
+                   "train.transition_epochs": 2}),
+    learn=_APPROACH_LEARN,
+)
+
+RECIPES = {r.name: r for r in (PAPER, APPROACH, QUICK)}
+DEFAULT = "approach"
+
+
+def get(name: str | None) -> Recipe:
+    """The recipe called ``name`` (``DEFAULT`` for None), with an error naming the known ones."""
+    name = DEFAULT if name is None else name
+    if name not in RECIPES:
+        raise ValueError(f"unknown recipe {name!r}; known recipes: {', '.join(RECIPES)}")
+    return RECIPES[name]
+
+
+def _resolve(cfg, recipe: Recipe, stage: str, overrides, given=None):
+    """``cfg`` with the recipe's fields of ``stage``, then ``given`` (field -> value), then
+    the ``--set`` overrides; ``recipe`` records the recipe's name where the config has it."""
+    for item in overrides or ():
+        if item.partition("=")[0].strip() == "recipe":
+            raise ValueError("the recipe is chosen with --recipe NAME, not --set recipe=...")
+    for path, value in {**getattr(recipe, stage), **(given or {})}.items():
+        cfg = C.replace(cfg, path, value)
+    cfg = C.apply_overrides(cfg, overrides)
+    return C.replace(cfg, "recipe", recipe.name) if hasattr(cfg, "recipe") else cfg
+
+
+def model_config(name: str | None, data: str, overrides=()):
+    """The train-model config of recipe ``name`` for recording ``data``, ``--set`` on top."""
+    from dreamjax.dream.train import DreamConfig
+
+    return _resolve(DreamConfig(data=data), get(name), "model", overrides)
+
+
+def learn_config(name: str | None, overrides=(), **given):
+    """The learn config of recipe ``name``; ``given`` (model, algo, task, starts) replaces
+    the recipe's fields of those names, and ``overrides`` apply last."""
+    from dreamjax.learn.common import LearnConfig
+
+    return _resolve(LearnConfig(), get(name), "learn", overrides, given)
+
+
+def collect_config(name: str | None, **given):
+    """The collect config of recipe ``name``; ``given`` (the command line's options)
+    replaces the recipe's fields of those names."""
+    from dreamjax.world.collect import CollectConfig
+
+    return CollectConfig(**{**get(name).collect, **given})
+
+
+def evaluate_config(name: str | None, overrides=()) -> EvaluateConfig:
+    return _resolve(EvaluateConfig(), get(name), "evaluate", overrides)
+
+
+def describe() -> list[dict]:
+    """One entry per recipe: its name, one line, and the fields in which it differs from the paper."""
+    return [{"name": r.name, "summary": r.summary, "default": r.name == DEFAULT, "fields": r.fields()}
+            for r in RECIPES.values()]
+
+
+def format_list(entries: list[dict]) -> str:
+    """The text of ``python -m dreamjax recipes``."""
+    lines = []
+    for e in entries:
+        lines.append(f"{e['name']}{' (default)' if e['default'] else ''}: {e['summary']}")
+        if not e["fields"]:
+            lines.append("    (the paper's settings: no field differs)")
+        for stage, fields in e["fields"].items():
+            body = " ".join(f"{k}={_text(v)}" for k, v in fields.items())
+            lines.append(f"    {stage}: {body}")
+    return "\n".join(lines)
+
+
+def _text(v) -> str:
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, tuple):
+        return "[" + ",".join(_text(x) for x in v) + "]"
+    return f"{v:g}" if isinstance(v, float) else str(v)
