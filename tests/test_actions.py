@@ -27,16 +27,16 @@ def test_pose_change_by_hand_in_numpy_and_jax():
 
 
 def test_compose_moves_as_the_two_actions_do_one_after_the_other():
-    """The composed action's pose change is where office.apply_action takes the robot
+    """The composed action's pose change is where geometry.apply_action takes the robot
     with a1 then a2, in the frame of its starting pose (numpy and jax alike)."""
     import jax.numpy as jnp
-    from dreamjax.world import office
+    from dreamjax import geometry
     rng = np.random.default_rng(0)
     a1, a2 = (rng.uniform(A.LOW, A.HIGH, (20, 3)) for _ in range(2))
     a1[0], a2[0] = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)  # no motion at all composes to no motion
     start = np.array([1.0, 2.0, 0.7])
     for i in range(20):
-        end = office.apply_action(office.apply_action(start, a1[i])[0], a2[i])[0]
+        end = geometry.apply_action(geometry.apply_action(start, a1[i])[0], a2[i])[0]
         d, c, s = 100 * (end[:2] - start[:2]), np.cos(start[2]), np.sin(start[2])
         turn = np.degrees(end[2] - start[2])
         for got in (A.pose_change(A.compose(a1[i], a2[i])), np.asarray(A.pose_change(A.compose(

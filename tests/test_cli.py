@@ -86,7 +86,8 @@ def test_evaluate_model_smoothness_moves_from_the_same_pose(tiny_run, tmp_path, 
     import jax.numpy as jnp
     import numpy as np
 
-    from dreamjax.dream import metrics, train
+    from dreamjax.diagnose import smoothness
+    from dreamjax.dream import train
     from dreamjax.evaluate import online
     from dreamjax.world import office
 
@@ -94,15 +95,15 @@ def test_evaluate_model_smoothness_moves_from_the_same_pose(tiny_run, tmp_path, 
     assert main(["evaluate-model", "--model", tiny_run, "--smoothness", "2", "--json", out]) == 0
     assert "D1 of f" in capsys.readouterr().out
     ps = json.load(open(out))["pose_sensitivity"]
-    assert list(ps) == [n for n, _ in metrics.POSE_MOVES] + ["another start"]
+    assert list(ps) == [n for n, _ in smoothness.POSE_MOVES] + ["another start"]
     assert ps["still"] == {"state_change_l1": 0.0, "D1": None}  # the same pose renders the same frame
-    assert all(ps[n]["state_change_l1"] > 0 and ps[n]["D1"] > 0 for n, _ in metrics.POSE_MOVES[1:])
+    assert all(ps[n]["state_change_l1"] > 0 and ps[n]["D1"] > 0 for n, _ in smoothness.POSE_MOVES[1:])
     model, params, _ = train.load_run(tiny_run)
     with office.OfficeWorld(image_size=model.cfg.image_size) as world:
         first = [online.start(world, np.random.default_rng(np.random.SeedSequence([0, i]))).image for i in (0, 1)]
     s = model.state(params, np.stack(first))
     assert ps["another start"]["state_change_l1"] == pytest.approx(float(jnp.abs(s[1] - s[0]).sum()), rel=1e-4)
-    one = metrics.pose_sensitivity(model, params, starts=1, seed=3)["turn 5 deg"]
+    one = smoothness.pose_sensitivity(model, params, starts=1, seed=3)["turn 5 deg"]
     with office.OfficeWorld(image_size=model.cfg.image_size) as world:
         before = online.start(world, np.random.default_rng(np.random.SeedSequence([3, 0])))
         after = world.step(np.array([5.0, 0.0, 0.0]))

@@ -120,17 +120,19 @@ def cmd_evaluate_model(args):
                 print(f"{'':>15}  {k:>2} {r['dream']:7.4f} {r['still']:7.4f} {r['mean']:7.4f} {r['recon']:7.4f} "
                       f"{followed:>8}")
     if args.smoothness:
-        m["pose_sensitivity"] = metrics.pose_sensitivity(model, params, args.smoothness, args.seed)
+        from dreamjax.diagnose import smoothness
+
+        m["pose_sensitivity"] = smoothness.pose_sensitivity(model, params, args.smoothness, args.seed)
         for name, r in m["pose_sensitivity"].items():
             d1 = "n/a" if r["D1"] is None else f"{r['D1']:.2f}"
             print(f"{name:>15}: the state moves {r['state_change_l1']:7.1f} (L1), D1 of f {d1}")
         print(f"{'':>15}  ({args.smoothness} starts in the office, every move from the same pose)")
     if args.plans:
         from dreamjax.errors import StageError
-        from dreamjax.evaluate import offline
+        from dreamjax.diagnose import checks
 
         plan_rec = train.model_inputs(data.load(args.plans), cfg.model)
-        plans = offline.plan_check(model, params, plan_rec)
+        plans = checks.plan_check(model, params, plan_rec)
         m["plans"] = {"data": args.plans, **plans}
         spread = lambda r: f", spread {r['dream_spread']:.3g}/step" if cfg.model.ensemble > 1 else ""
         for name in ("constant", "oracle"):
@@ -160,10 +162,10 @@ def cmd_evaluate_model(args):
         if args.plans_picture:
             from dreamjax import draw
 
-            draw.save(args.plans_picture, offline.turn_picture(model, params, plan_rec))
+            draw.save(args.plans_picture, checks.turn_picture(model, params, plan_rec))
             print(f"wrote {args.plans_picture}")
         try:
-            probe = offline.bearing_probe(model, params, rec, plan_rec)
+            probe = checks.bearing_probe(model, params, rec, plan_rec)
         except StageError as e:
             print(f"{'bearing probe':>15}: n/a ({e})")
         else:
@@ -183,7 +185,8 @@ def cmd_evaluate_model(args):
 
 def cmd_dream(args):
     from dreamjax import data, draw
-    from dreamjax.dream import pictures, train
+    from dreamjax.diagnose import pictures
+    from dreamjax.dream import train
 
     model, params, cfg = train.load_run(args.model)
     rec = data.load(args.data or cfg.data)
@@ -251,11 +254,18 @@ def cmd_learn(args):
 
 
 def cmd_evaluate(args):
+    from dreamjax import recipes
+    from dreamjax.dream import train
     from dreamjax.evaluate import run
 
-    result = run.evaluate_policy(args.policy, args.mode, args.trials, args.seed, args.data, args.targets,
-                                 args.obstacle, args.export, args.precision, args.dream_replay, args.json, args.plot,
-                                 args.recipe, progress=not args.quiet)
+    trials = args.trials
+    if trials is None:
+        saved = os.path.join(args.policy, "config.json")
+        own = train.read_json(saved).get("config", {}).get("recipe") if os.path.exists(saved) else None
+        trials = getattr(recipes.evaluate_config(args.recipe or own or "paper"), f"{args.mode}_trials")
+    result = run.evaluate_policy(args.policy, args.mode, trials, args.seed, args.data, args.targets, args.obstacle,
+                                 args.export, args.precision, args.dream_replay, args.json, args.plot,
+                                 progress=not args.quiet)
     print(run.format_result(result))
 
 

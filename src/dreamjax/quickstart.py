@@ -85,11 +85,11 @@ def _evaluation(policy_run: str, mode: str, trials: int, seed: int, progress: bo
 def quickstart(out: str, recipe: str = "quick", seed: int = 0, progress: bool = True) -> dict:
     """Run (or finish) the main job into ``out``; returns the summary (also ``out/summary.json``)."""
     from dreamjax import export
-    from dreamjax.dream import pictures, train
+    from dreamjax.diagnose import pictures
+    from dreamjax.dream import train
     from dreamjax.learn import run as lrun
     from dreamjax.world import collect, office
 
-    r = recipes.get(recipe)
     ecfg = recipes.evaluate_config(recipe)
     p = paths(out)
     if os.path.exists(p.summary):

@@ -368,18 +368,18 @@ def test_target_weight_needs_masks_and_a_decoder(tiny_recording, seg_recording, 
 
 
 def test_target_labels_are_the_targets_offset_in_the_robots_frame(tiny_recording):
-    from dreamjax.world import office
+    from dreamjax import geometry
 
     rec = train.data.load(tiny_recording)
     frames = np.arange(len(rec.images))
     labels = train.target_labels(rec, frames)
     rel = labels[:, :2] * train.TARGET_SCALE_M
     for f in frames:
-        b = office.bearing(rec.poses[f], rec.target_xy[f])
+        b = geometry.bearing(rec.poses[f], rec.target_xy[f])
         np.testing.assert_allclose(np.arctan2(rel[f, 1], rel[f, 0]), b, atol=1e-5)
         np.testing.assert_allclose(np.linalg.norm(rel[f]), np.linalg.norm(rec.target_xy[f] - rec.poses[f, :2]),
                                    rtol=1e-5)
-        assert labels[f, 2] == (abs(np.degrees(b)) <= office.FOV_DEG / 2)
+        assert labels[f, 2] == (abs(np.degrees(b)) <= geometry.FOV_DEG / 2)
     pose = np.array([[1.0, 2.0, np.pi / 2], [1.0, 2.0, 0.0]], np.float32)  # facing +y, then +x
     two = dataclasses.replace(rec, poses=pose, target_xy=np.array([[2.0, 2.0], [2.0, 2.0]], np.float32))
     labels = train.target_labels(two, [0, 1])  # 1 m to the right, out of view; then 1 m ahead

@@ -11,7 +11,7 @@ from dreamjax.dream import rollout as R
 from dreamjax.evaluate import online
 from dreamjax.learn import run
 from dreamjax.rng import make_key
-from dreamjax.world import office
+from dreamjax import geometry
 
 
 def scripted(actions, goal_at=None):
@@ -36,7 +36,7 @@ def test_online_trials_follow_the_world_and_the_rules():
     assert a == b and a["trials"] == 3
     for r in a["per_trial"]:
         assert r["steps"] == 4 and not r["stopped_by_goal"]
-        gap = office.goal_gap(r["poses"][-1], r["target_xy"], r["target_radius_m"])
+        gap = geometry.goal_gap(r["poses"][-1], r["target_xy"], r["target_radius_m"])
         assert abs(r["final_gap_m"] - gap) < 1e-3  # poses are stored rounded to 0.1 mm
         assert r["success"] == (r["final_gap_m"] < 0.2)
 

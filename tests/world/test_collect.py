@@ -137,13 +137,14 @@ def test_start_fractions_are_checked_and_far_starts_are_recorded():
     cfg = collect.CollectConfig(episodes=1, steps=1, image_size=32, near_fraction=0.0, far_fraction=1.0)
     with collect._make_world(cfg) as w:
         ep = collect.record_episode(w, cfg, 0)
+    from dreamjax import geometry
     from dreamjax.world import office
-    gap = office.goal_gap(ep["poses"][0], ep["target_xy"], w.target_radius)
+    gap = geometry.goal_gap(ep["poses"][0], ep["target_xy"], w.target_radius)
     assert office.FAR_GAP[0] <= gap <= office.FAR_GAP[1] + 0.011
     for lo, hi in ((3.0, 3.5), (0.6, 0.7)):  # --far-gap: the far starts' range
         far = dataclasses.replace(cfg, far_gap=(lo, hi))
         with collect._make_world(far) as w:
-            gaps = [office.goal_gap((ep := collect.record_episode(w, far, i))["poses"][0], ep["target_xy"],
+            gaps = [geometry.goal_gap((ep := collect.record_episode(w, far, i))["poses"][0], ep["target_xy"],
                                     w.target_radius) for i in range(3)]
         assert all(lo <= g <= hi + 0.011 for g in gaps), gaps
     for bad in ((2.0, 1.0), (-1.0, 1.0), (1.0,)):

@@ -5,6 +5,7 @@ import numpy as np
 import pybullet_data
 import pytest
 
+from dreamjax import geometry
 from dreamjax.world import office
 from dreamjax.world.office import OfficeWorld
 
@@ -61,7 +62,7 @@ def test_bad_actions_raise_clear_errors(world, action, message):
 
 
 def test_action_is_rotate_move_rotate_hand_computed():
-    pose, moved = office.apply_action((1.0, 2.0, 0.0), (90.0 / 3, 20.0, -30.0))
+    pose, moved = geometry.apply_action((1.0, 2.0, 0.0), (90.0 / 3, 20.0, -30.0))
     assert moved == pytest.approx(0.2)
     assert pose[0] == pytest.approx(1.0 + 0.2 * math.cos(math.radians(30)))
     assert pose[1] == pytest.approx(2.0 + 0.2 * math.sin(math.radians(30)))
@@ -71,10 +72,10 @@ def test_action_is_rotate_move_rotate_hand_computed():
 def test_contact_with_a_wall_stops_the_motion(world):
     world.reset(np.random.default_rng(2))
     # Face the west wall (x = 0) with the robot's edge 5 cm from it.
-    world.pose = np.array([office.ROBOT_RADIUS + 0.05, 2.5, math.pi])
+    world.pose = np.array([geometry.ROBOT_RADIUS + 0.05, 2.5, math.pi])
     obs = world.step((0.0, 20.0, 0.0))
     assert 0.03 <= obs.moved <= 0.05
-    assert obs.pose[0] >= office.ROBOT_RADIUS - 1e-3  # never inside the wall
+    assert obs.pose[0] >= geometry.ROBOT_RADIUS - 1e-3  # never inside the wall
     obs = world.step((0.0, 20.0, 0.0))
     assert obs.moved < 0.011
     # Turning away frees it again.
@@ -87,17 +88,17 @@ def test_contact_with_a_wall_stops_the_motion(world):
 def test_contact_with_the_target_stops_the_motion(world):
     world.reset(np.random.default_rng(3), target_id=0)
     tx, ty = world.target_xy
-    start = office.ROBOT_RADIUS + world.target_radius + 0.5
+    start = geometry.ROBOT_RADIUS + world.target_radius + 0.5
     # Pick a free approach direction.
     for ang in np.linspace(-math.pi, math.pi, 16, endpoint=False):
         x, y = tx + start * math.cos(ang), ty + start * math.sin(ang)
-        if not world.blocked(x, y) and 0.3 < x < office.ROOM_W - 0.3 and 0.3 < y < office.ROOM_D - 0.3:
+        if not world.blocked(x, y) and 0.3 < x < geometry.ROOM_W - 0.3 and 0.3 < y < geometry.ROOM_D - 0.3:
             break
     world.pose = np.array([x, y, ang + math.pi])
     total = sum(world.step((0.0, 20.0, 0.0)).moved for _ in range(6))
     assert total < start + 1e-6  # stopped before driving through the target's centre line
     obs = world.step((0.0, 0.0, 0.0))
-    assert office.goal_gap(obs.pose, obs.target_xy, world.target_radius) < office.GOAL_GAP
+    assert geometry.goal_gap(obs.pose, obs.target_xy, world.target_radius) < geometry.GOAL_GAP
     assert obs.goal
 
 
@@ -110,9 +111,9 @@ def test_contact_with_the_target_stops_the_motion(world):
 ])
 def test_goal_flag_matches_the_geometry(pose, expected):
     # Target of radius 0.1 at (0.375 + 0.1, 0): centre distance 0.475 = 0.175 + 0.1 + 0.2 gap... minus 0.1.
-    target = (office.ROBOT_RADIUS + 0.1 + 0.1, 0.0)
-    assert office.goal_gap((0, 0, 0), target, 0.1) == pytest.approx(0.1)
-    assert office.goal_flag(pose, target, 0.1) is expected
+    target = (geometry.ROBOT_RADIUS + 0.1 + 0.1, 0.0)
+    assert geometry.goal_gap((0, 0, 0), target, 0.1) == pytest.approx(0.1)
+    assert geometry.goal_flag(pose, target, 0.1) is expected
 
 
 def test_targets_by_name_and_by_urdf_path():
@@ -166,9 +167,9 @@ def test_near_and_far_starts_face_the_target_at_their_gap(gap):
     with OfficeWorld(64, segmentation=True) as w:
         for seed in range(8):
             obs = w.reset(np.random.default_rng(seed), gap=gap)
-            g = office.goal_gap(obs.pose, obs.target_xy, w.target_radius)
+            g = geometry.goal_gap(obs.pose, obs.target_xy, w.target_radius)
             assert gap[0] <= g <= gap[1] + 0.011
-            assert abs(office.bearing(obs.pose, obs.target_xy)) <= office.FACING_JITTER + 1e-6
+            assert abs(geometry.bearing(obs.pose, obs.target_xy)) <= office.FACING_JITTER + 1e-6
             assert (obs.classes == office.CLASSES.index("target")).any(), f"target not in view, seed {seed}"
 
 

@@ -59,7 +59,7 @@ from dreamjax import data
 from dreamjax.errors import StageError
 from dreamjax.model import pretrained
 from dreamjax.model.dreaming import TARGET_SCALE_M, DreamingModel, ModelConfig, occupancy_images, param_shapes
-from dreamjax.world import office
+from dreamjax import geometry
 
 
 @dataclasses.dataclass(frozen=True)
@@ -540,14 +540,14 @@ def load_run(run: str):
 def target_labels(rec: data.Recording, frames) -> np.ndarray:
     """P's labels at ``frames`` (any shape), float32 (*frames.shape, 3): the target's
     (forward, left) offset in the robot's frame in units of TARGET_SCALE_M (the
-    bearing of office.bearing is atan2(left, forward)), and 1 where the target lies
-    within the camera's field of view (office.FOV_DEG), else 0: where it is out of
+    bearing of geometry.bearing is atan2(left, forward)), and 1 where the target lies
+    within the camera's field of view (geometry.FOV_DEG), else 0: where it is out of
     view a frame cannot tell where it is, and P's loss leaves that frame out."""
     frames = np.asarray(frames)
     pose, d = rec.poses[frames], rec.target_xy[frames] - rec.poses[frames][..., :2]
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
     fwd, left = c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]
-    seen = office.in_view(np.arctan2(left, fwd))
+    seen = geometry.in_view(np.arctan2(left, fwd))
     return np.stack([fwd / TARGET_SCALE_M, left / TARGET_SCALE_M, seen], -1).astype(np.float32)
 
 

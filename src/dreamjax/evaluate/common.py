@@ -2,7 +2,7 @@
 
 Starts: the robot has the target in its camera's view (|bearing| <= FOV/2) and is not
 already at the goal (gap > 20 cm). Distances are gaps: from the robot's edge to the
-target's bounding circle (``office.goal_gap``). Approach succeeds when the final gap is
+target's bounding circle (``geometry.goal_gap``). Approach succeeds when the final gap is
 under 20 cm; avoid moves d_v = 20 cm every step, fails if the gap is ever under 20 cm
 along the path, and reports the mean final gap.
 """
@@ -13,17 +13,17 @@ import cv2
 import numpy as np
 
 from dreamjax import draw
-from dreamjax.world import office
+from dreamjax import geometry
 
-SUCCESS_GAP = office.GOAL_GAP  # m
+SUCCESS_GAP = geometry.GOAL_GAP  # m
 AVOID_SPEED = 20.0  # cm per step, forced in the avoid task
 HORIZON = 30
 
 
 def good_start(pose, target_xy, target_radius) -> bool:
     """Target in view and not yet reached."""
-    return (office.goal_gap(pose, target_xy, target_radius) > SUCCESS_GAP
-            and office.in_view(office.bearing(pose, target_xy)))
+    return (geometry.goal_gap(pose, target_xy, target_radius) > SUCCESS_GAP
+            and geometry.in_view(geometry.bearing(pose, target_xy)))
 
 
 def forced(task: str, a: np.ndarray) -> np.ndarray:
@@ -36,7 +36,7 @@ def forced(task: str, a: np.ndarray) -> np.ndarray:
 
 def target_blocks(target_xy, target_radius):
     """``blocked(x, y)`` for dead reckoning: True where the robot would overlap the target."""
-    return lambda x, y: office.goal_gap((x, y), target_xy, target_radius) < 0.0
+    return lambda x, y: geometry.goal_gap((x, y), target_xy, target_radius) < 0.0
 
 
 def segment_gap(p0, p1, target_xy, target_radius) -> float:
@@ -45,7 +45,7 @@ def segment_gap(p0, p1, target_xy, target_radius) -> float:
     a, b, c = (np.asarray(v[:2], np.float64) for v in (p0, p1, target_xy))
     d = b - a
     t = 0.0 if d @ d == 0 else float(np.clip((c - a) @ d / (d @ d), 0.0, 1.0))
-    return float(np.linalg.norm(c - (a + t * d))) - office.ROBOT_RADIUS - float(target_radius)
+    return float(np.linalg.norm(c - (a + t * d))) - geometry.ROBOT_RADIUS - float(target_radius)
 
 
 def judge(task: str, final_gap: float, min_gap: float) -> bool:

@@ -37,6 +37,7 @@ from dreamjax.dream import rollout as R
 from dreamjax.evaluate import common
 from dreamjax.model.dreaming import occupancy_images
 from dreamjax.rng import make_key
+from dreamjax import geometry
 from dreamjax.world import office
 
 MAX_RESETS = 200
@@ -155,7 +156,7 @@ def evaluate(decide, task: str, trials: int = 100, seed: int = 0, targets=office
                 min_gap = min(min_gap, common.segment_gap(before, world.pose, txy, rad))
                 poses.append(world.pose.copy())
                 actions.append(a)
-            final = float(office.goal_gap(world.pose, txy, rad))
+            final = float(geometry.goal_gap(world.pose, txy, rad))
             min_gap = min(min_gap, final)
             records.append({"trial": i, "target": world.target_names[world.target_id], "target_xy": txy.tolist(),
                             "target_radius_m": float(rad), "steps": len(actions), "stopped_by_goal": stopped,

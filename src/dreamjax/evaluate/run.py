@@ -10,26 +10,23 @@ from __future__ import annotations
 
 import os
 
-from dreamjax import data, draw, recipes
+from dreamjax import data, draw, geometry
 from dreamjax.dream import metrics, train
 from dreamjax.evaluate import common, offline, online
 from dreamjax.learn import run
 
 
-def evaluate_policy(policy_run: str, mode: str = "offline", trials: int | None = None, seed: int = 0,
+def evaluate_policy(policy_run: str, mode: str = "offline", trials: int = 500, seed: int = 0,
                     data_root: str | None = None, targets=None, obstacle: bool = False, export: str | None = None,
                     precision: str = "float32", dream_replay: bool = False, json_path: str | None = None,
-                    plot: str | None = None, recipe: str | None = None, progress: bool = True) -> dict:
-    """Evaluate ``policy_run``; ``trials`` None takes the recipe's (the policy's own
-    recipe unless ``recipe`` names one). Returns the result dict with ``written``, the
-    files it wrote. Nothing is written for an invalid request."""
+                    plot: str | None = None, progress: bool = True) -> dict:
+    """Evaluate ``policy_run`` over ``trials`` trials; returns the result dict with
+    ``written``, the files it wrote. Nothing is written for an invalid request."""
     if mode not in ("offline", "online"):
         raise ValueError(f"mode must be 'offline' or 'online', got {mode!r}")
-    cfg, model, mparams, policy, pparams = run.load_policy(policy_run)
-    ecfg = recipes.evaluate_config(recipe or cfg.recipe or "paper")
-    trials = trials if trials is not None else getattr(ecfg, f"{mode}_trials")
     if trials < 1:
         raise ValueError(f"--trials must be >= 1, got {trials}")
+    cfg, model, mparams, policy, pparams = run.load_policy(policy_run)
     mrun = run.model_path(policy_run)
     mcfg = model.cfg
     if mode == "offline":
@@ -61,7 +58,7 @@ def evaluate_policy(policy_run: str, mode: str = "offline", trials: int | None =
                        "precision": precision})
         tag = {office.SEEN_TARGETS: "seen", office.UNSEEN_TARGETS: "unseen"}.get(targets, "custom")
         tag += "_obstacle" if obstacle else ""
-        layout = office.room_layout()
+        layout = geometry.room_layout()
     result.update({"policy": policy_run, "algo": cfg.algo, "seed": seed, "policy_seed": cfg.seed})
     out_json = json_path or os.path.join(policy_run, f"eval_{mode}_{cfg.task}_{tag}.json")
     out_png = plot or os.path.splitext(out_json)[0] + ".png"

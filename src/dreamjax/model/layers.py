@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from dreamjax.robot import policy as robot_policy
+from dreamjax import filters
 
 DN = ("NHWC", "HWIO", "NHWC")
 
@@ -191,10 +191,10 @@ def blur3(x):
     convolutional networks shift-invariant again"): conv then subsample equals
     subsample(conv(x)), and blurring first removes the frequencies above the new
     Nyquist limit, so a one-pixel shift of the input moves the output a little instead
-    of reshuffling it. The same filter as the exported policy's (``robot.policy.blur3``),
+    of reshuffling it. The same filter as the exported policy's (``filters.blur3``),
     shifted adds that cost next to nothing here.
     """
-    return robot_policy.blur3(x, jnp)
+    return filters.blur3(x, jnp)
 
 
 def leaky_relu(x):

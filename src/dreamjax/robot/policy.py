@@ -25,6 +25,8 @@ import zipfile
 
 import numpy as np
 
+from dreamjax.filters import blur3
+
 SCHEMA_VERSION = 3
 READS = (1, 2, 3)  # schema versions this module loads
 FORMAT = "dreamjax-policy"
@@ -60,26 +62,6 @@ def _conv(x, kernel, bias, stride: int):
                                               (sn, sh * stride, sw * stride, sh, sw, sc), writeable=False)
     cols = patches.reshape(n * ho * wo, kh * kw * cin)
     return (cols @ kernel.reshape(kh * kw * cin, cout) + bias).reshape(n, ho, wo, cout)
-
-
-def blur3(x, xp=np):
-    """The 3x3 binomial low-pass filter ([1, 2, 1] / 4 along H and along W), per channel,
-    edge-reflecting, keeping the size: x (N, H, W, C) -> (N, H, W, C). ``xp`` is the array
-    module, numpy here and ``jax.numpy`` in the model (``dreamjax.model.layers.blur3``),
-    so that both run the same filter."""
-    for axis in (1, 2):
-        n = x.shape[axis]
-        if n < 2:
-            continue
-        pad = [(0, 0)] * 4
-        pad[axis] = (1, 1)
-        p = xp.pad(x, pad, mode="reflect")
-
-        def shifted(i):
-            return p[(slice(None),) * axis + (slice(i, i + n),)]
-
-        x = (shifted(0) + 2 * shifted(1) + shifted(2)) / 4
-    return x
 
 
 def run_layers(layers: list, arrays: dict, prefix: str, x):

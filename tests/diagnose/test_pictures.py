@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dreamjax import data
-from dreamjax.dream.pictures import pick_episode
+from dreamjax.diagnose.pictures import pick_episode
 from dreamjax.evaluate.offline import target_distance
 
 
