@@ -42,7 +42,9 @@ def test_batches_are_consistent_pairs(tiny_recording):
     rec = data.load(tiny_recording)
     ep0 = np.load(data.episode_path(tiny_recording, 0))
     seen = 0
-    for i_t, a_t, i_t1, g_t1 in rec.batches(4, seed=3):
+    for b in rec.batches(4, seed=3):
+        i_t, a_t, i_t1, g_t1 = b.image, b.action, b.next_image, b.next_goal
+        assert b.more_actions is None and b.more_images is None and b.more_goals is None
         assert i_t.shape[1:] == (32, 32, 3) and a_t.shape[1:] == (3,) and g_t1.dtype == np.bool_
         for k in range(len(a_t)):
             hits = np.flatnonzero((ep0["actions"] == a_t[k]).all(1))
@@ -51,10 +53,10 @@ def test_batches_are_consistent_pairs(tiny_recording):
                 assert g_t1[k] == ep0["goal"][t + 1]
         seen += len(a_t)
     assert seen == rec.num_pairs
-    first = [b[1] for b in rec.batches(5, seed=1)]
-    again = [b[1] for b in rec.batches(5, seed=1)]
+    first = [b.action for b in rec.batches(5, seed=1)]
+    again = [b.action for b in rec.batches(5, seed=1)]
     assert all(np.array_equal(x, y) for x, y in zip(first, again))
-    assert sum(len(b[1]) for b in rec.batches(4, seed=0, drop_last=True)) == 16
+    assert sum(len(b.action) for b in rec.batches(4, seed=0, drop_last=True)) == 16
 
 
 def test_split_is_by_episode_and_seeded(tiny_recording):
@@ -66,8 +68,8 @@ def test_split_is_by_episode_and_seeded(tiny_recording):
     assert np.array_equal(rec.split(0.34, seed=0)[1].episodes, val.episodes)
     e = int(val.episodes[0])
     assert np.array_equal(val.images, rec.images[rec.frame_episode == e])
-    for i_t, _, i_t1, _ in val.batches(100, seed=None):
-        assert np.array_equal(i_t[0], val.images[0]) and np.array_equal(i_t1[0], val.images[1])
+    for b in val.batches(100, seed=None):
+        assert np.array_equal(b.image[0], val.images[0]) and np.array_equal(b.next_image[0], val.images[1])
 
 
 def test_missing_manifest(tmp_path):
@@ -143,7 +145,8 @@ def test_grouped_batches_hold_every_target_equally(tiny_recording):
     tid = rec.target_id[rec.pair_frame]
     batches = list(rec.grouped_batches(2, seed=0))
     assert len(batches) == rec.num_pairs // (2 * len(np.unique(tid)))
-    for targets, (i_t, a_t, i_t1, g) in batches:
+    for targets, b in batches:
+        a_t = b.action
         assert a_t.shape == (2 * len(targets), 3)
         for k, t in enumerate(targets):  # each group's pairs come from its target's episodes
             for a in a_t[2 * k : 2 * k + 2]:

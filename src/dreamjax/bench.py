@@ -31,7 +31,7 @@ import time
 import jax
 import numpy as np
 
-from dreamjax import memory
+from dreamjax import data, memory
 from dreamjax.rng import make_key
 from dreamjax.dream import rollout as R
 from dreamjax.dream import train
@@ -47,9 +47,10 @@ def time_train_step(model_cfg: ModelConfig, batch_size: int, steps: int, seed: i
     step, _ = train.make_steps(model, tc, optimizer)
     rng = np.random.default_rng(seed)
     s = model_cfg.image_size
-    batch = (rng.integers(0, 256, (batch_size, s, s, 3), dtype=np.uint8),
-             rng.uniform([-30, 0, -30], [30, 20, 30], (batch_size, 3)).astype(np.float32),
-             rng.integers(0, 256, (batch_size, s, s, 3), dtype=np.uint8), rng.uniform(size=batch_size) < 0.1)
+    batch = data.Batch(image=rng.integers(0, 256, (batch_size, s, s, 3), dtype=np.uint8),
+                       action=rng.uniform([-30, 0, -30], [30, 20, 30], (batch_size, 3)).astype(np.float32),
+                       next_image=rng.integers(0, 256, (batch_size, s, s, 3), dtype=np.uint8),
+                       next_goal=rng.uniform(size=batch_size) < 0.1)
     params = model.init(make_key(seed))
     opt_state = optimizer.init(params)
     step = step.lower(params, opt_state, make_key(1), batch, 5.0, 0).compile()  # compiled once, timed below

@@ -22,6 +22,7 @@ import json
 import os
 import tempfile
 import zipfile
+from typing import NamedTuple
 
 import numpy as np
 
@@ -256,10 +257,8 @@ class Recording:
             yield order[start : start + batch_size]
 
     def batches(self, batch_size: int, seed: int | None = 0, drop_last: bool = False, k: int = 1):
-        """Yield ``(I_t, a_t, I_t+1, goal_t+1)`` numpy batches over all pairs once (with
+        """Yield a :class:`Batch` of numpy arrays at a time over all pairs once (with
         ``k`` > 1, over the pairs that start a k-step window, see :meth:`pairs`).
-
-        Shapes: uint8 (B, H, W, 3), float32 (B, 3), uint8 (B, H, W, 3), bool (B,).
         Shuffled with ``seed``; in order when ``seed`` is None.
         """
         for idx in self.batch_indices(batch_size, seed, drop_last, k):
@@ -295,17 +294,42 @@ class Recording:
             span = np.arange(step * per_group, (step + 1) * per_group)
             yield targets, self.pairs(np.concatenate([np.take(p, span, mode="wrap") for p in pools]), k)
 
-    def pairs(self, idx, k: int = 1):
-        """The pairs at indices ``idx``: (I_t, a_t, I_t+1, goal_t+1); with ``k`` > 1 (each
-        index must start a k-step window) also the rest of the window:
-        a_t+1..t+k-1 (B, k-1, 3), I_t+2..t+k (B, k-1, H, W, 3), goal_t+2..t+k (B, k-1)."""
+    def pairs(self, idx, k: int = 1) -> "Batch":
+        """The :class:`Batch` of the pairs at indices ``idx``; with ``k`` > 1 (each index
+        must start a k-step window) it also holds the rest of each window."""
         f = self.pair_frame[idx]
-        out = (self.images[f], self.actions[idx], self.images[f + 1], self.goal[f + 1])
+        first = dict(image=self.images[f], action=self.actions[idx], next_image=self.images[f + 1],
+                     next_goal=self.goal[f + 1])
         if k == 1:
-            return out
+            return Batch(**first)
         j = np.arange(1, k)
-        return out + (self.actions[np.asarray(idx)[:, None] + j], self.images[f[:, None] + 1 + j],
-                      self.goal[f[:, None] + 1 + j])
+        return Batch(**first, more_actions=self.actions[np.asarray(idx)[:, None] + j],
+                     more_images=self.images[f[:, None] + 1 + j], more_goals=self.goal[f[:, None] + 1 + j])
+
+
+class Batch(NamedTuple):
+    """A batch of k-step windows from :meth:`Recording.pairs` (k = 1: pairs).
+
+    image I_t, next_image I_t+1: uint8 (B, H, W, C); action a_t: float32 (B, 3);
+    next_goal goal_t+1: bool (B,); with k > 1 the rest of the window, else None:
+    more_actions a_t+1..t+k-1 (B, k-1, 3), more_images I_t+2..t+k (B, k-1, H, W, C),
+    more_goals goal_t+2..t+k (B, k-1)."""
+
+    image: np.ndarray
+    action: np.ndarray
+    next_image: np.ndarray
+    next_goal: np.ndarray
+    more_actions: np.ndarray | None = None
+    more_images: np.ndarray | None = None
+    more_goals: np.ndarray | None = None
+
+    def fields_of(self, names) -> dict:
+        """``{name: array}`` for those of ``names`` this batch holds (not None)."""
+        return {n: getattr(self, n) for n in names if getattr(self, n) is not None}
+
+
+IMAGE_FIELDS = ("image", "next_image", "more_images")  # the image fields of a Batch
+ACTION_FIELDS = ("action", "more_actions")  # its action fields
 
 
 def load(root: str) -> Recording:

@@ -169,7 +169,8 @@ def test_an_ensemble_trains_every_member_and_resumes(tiny_recording, tmp_path, i
     k = params["transition"]["conv_0"]["kernel"]
     assert k.shape[0] == 3 and not np.allclose(k[0], k[1])
     rec = train.data.load(tiny_recording)
-    i_t, a_t, i_t1, _ = rec.pairs(np.arange(8))
+    b = rec.pairs(np.arange(8))
+    i_t, a_t, i_t1 = b.image, b.action, b.next_image
     s, target = model.state(params, i_t), model.state(params, i_t1)
     fresh = {**params, "transition": model.init(make_key(5))["transition"]}
     err = lambda p: jnp.sum((model.step_members(p, model.tile(s), a_t) - target) ** 2, axis=(2, 3, 4)).mean(1)
@@ -235,7 +236,8 @@ def test_clip_norm_clips_the_gradient_before_adam(tiny_recording):
 def test_goal_loss_shapes_the_dream_only_when_asked(trained, tiny_recording):
     """train.goal_shapes_dream: R's loss on predicted states trains the transition too."""
     model, params, _ = train.load_run(trained)
-    i_t, a_t, _, g_t1 = train.data.load(tiny_recording).pairs(np.arange(6))
+    b = train.data.load(tiny_recording).pairs(np.arange(6))
+    i_t, a_t = b.image, b.action
     g_t1 = np.arange(6) % 2 == 0  # both classes, so the loss has a gradient
 
     def loss(p, shape):
@@ -492,18 +494,20 @@ def test_mirror_reflects_half_the_windows_consistently(seg_recording):
     batch, rel = rec.pairs(idx, k=3), train.target_labels(rec, rec.pair_frame[idx][:, None] + np.arange(4))
     out, out_rel = train.mirror_batch(make_key(3), batch, rel)
     again, _ = train.mirror_batch(make_key(3), batch, rel)
-    flip = np.asarray(out[1][:, 0] != batch[1][:, 0])
+    flip = np.asarray(out.action[:, 0] != batch.action[:, 0])
     assert 0 < flip.sum() < len(flip)
     for x, y, z in zip(batch, out, again):
         np.testing.assert_array_equal(y, z)  # the key fixes the flips
-    for j in (0, 2, 5):
-        np.testing.assert_array_equal(out[j][flip], batch[j][flip][..., ::-1, :])
-        np.testing.assert_array_equal(out[j][~flip], batch[j][~flip])
-    for j in (1, 4):
-        np.testing.assert_array_equal(out[j][flip], batch[j][flip] * [-1, 1, -1])
-        np.testing.assert_array_equal(out[j][~flip], batch[j][~flip])
-    for j in (3, 6):
-        np.testing.assert_array_equal(out[j], batch[j])
+    for name in ("image", "next_image", "more_images"):
+        x, y = getattr(batch, name), getattr(out, name)
+        np.testing.assert_array_equal(y[flip], x[flip][..., ::-1, :])
+        np.testing.assert_array_equal(y[~flip], x[~flip])
+    for name in ("action", "more_actions"):
+        x, y = getattr(batch, name), getattr(out, name)
+        np.testing.assert_array_equal(y[flip], x[flip] * [-1, 1, -1])
+        np.testing.assert_array_equal(y[~flip], x[~flip])
+    for name in ("next_goal", "more_goals"):
+        np.testing.assert_array_equal(getattr(out, name), getattr(batch, name))
     np.testing.assert_array_equal(out_rel[flip], rel[flip] * [1, -1, 1])
     np.testing.assert_array_equal(out_rel[~flip], rel[~flip])
 
@@ -520,8 +524,8 @@ def test_mirror_reflects_half_the_windows_consistently(seg_recording):
     idx = np.arange(rec.num_pairs)  # one-step pairs: every frame but the last of each episode
     pairs, rel = rec.pairs(idx), train.target_labels(rec, rec.pair_frame[idx][:, None] + np.arange(2))
     out, out_rel = train.mirror_batch(make_key(4), pairs, rel)
-    assert len(out) == 4 and 0 < np.sum(out[1][:, 0] != pairs[1][:, 0]) < len(idx)
-    for images, labels in ((pairs[0], rel[:, 0]), (out[0], out_rel[:, 0]), (out[2], out_rel[:, 1])):
+    assert out.more_images is None and 0 < np.sum(out.action[:, 0] != pairs.action[:, 0]) < len(idx)
+    for images, labels in ((pairs.image, rel[:, 0]), (out.image, out_rel[:, 0]), (out.next_image, out_rel[:, 1])):
         agree, n = side_agrees(images, np.asarray(labels))
         assert n >= 3 and agree == 1.0
 
@@ -543,15 +547,16 @@ def test_shift_translates_each_window_as_one(seg_recording):
     out = train.shift_batch(make_key(5), batch, 2)
     for x, y in zip(out, train.shift_batch(make_key(5), batch, 2)):
         np.testing.assert_array_equal(x, y)  # the key fixes the offsets
-    for j in (1, 3, 4, 6):
-        np.testing.assert_array_equal(out[j], batch[j])
+    for name in ("action", "next_goal", "more_actions", "more_goals"):
+        np.testing.assert_array_equal(getattr(out, name), getattr(batch, name))
+    images = ("image", "next_image", "more_images")
     offsets = set()
-    for b in range(len(batch[1])):
-        padded = [np.pad(batch[j][b], [(0, 0)] * (batch[j][b].ndim - 3) + [(2, 2), (2, 2), (0, 0)], mode="edge")
-                  for j in (0, 2, 5)]
+    for b in range(len(batch.action)):
+        padded = [np.pad(getattr(batch, n)[b], [(0, 0)] * (getattr(batch, n)[b].ndim - 3) + [(2, 2), (2, 2), (0, 0)],
+                         mode="edge") for n in images]
         cut = lambda p, dy, dx: p[..., dy : dy + p.shape[-3] - 4, dx : dx + p.shape[-2] - 4, :]
         found = [(dy, dx) for dy in range(5) for dx in range(5)
-                 if all(np.array_equal(cut(p, dy, dx), out[j][b]) for p, j in zip(padded, (0, 2, 5)))]
+                 if all(np.array_equal(cut(p, dy, dx), getattr(out, n)[b]) for p, n in zip(padded, images))]
         assert found, f"window {b} is not one shift of its images"
         offsets.add(found[0])
     assert len(offsets) > 3
@@ -582,11 +587,11 @@ def test_still_weight_trains_the_transition_to_hold_the_state_under_no_motion(tr
     assert "still" not in named[0.0] and float(named[3.0]["still"]) > 0
     np.testing.assert_allclose(named[3.0]["loss"] - named[0.0]["loss"], 3.0 * named[3.0]["still"], rtol=1e-4)
 
-    s = model.state(params, batch[0])
+    s = model.state(params, batch.image)
     by_hand = np.mean(np.sum((np.asarray(model.step(params, s, jnp.zeros((6, 3)))) - np.asarray(s)) ** 2,
                              axis=(1, 2, 3)))
     np.testing.assert_allclose(train.still_loss(model, params, s), by_hand, rtol=1e-5)
-    grads = jax.jit(jax.grad(lambda p: train.still_loss(model, p, model.state(p, batch[0]))))(params)
+    grads = jax.jit(jax.grad(lambda p: train.still_loss(model, p, model.state(p, batch.image))))(params)
     norm = lambda tree: float(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(tree)))
     assert norm(grads["transition"]) > 0 and norm(grads["encoder"]) == 0
 

@@ -33,12 +33,12 @@ def test_e2c_transition_kl_matches_the_dense_formula(tiny_recording):
 
     rec = data.load(tiny_recording)
     batch = rec.pairs(np.arange(3))
-    x_t, x_t1 = (jnp.asarray(b, jnp.float32) / 255.0 for b in (batch[0], batch[2]))
+    x_t, x_t1 = (jnp.asarray(b, jnp.float32) / 255.0 for b in (batch.image, batch.next_image))
     mu, log_var = model.encode(params, x_t)
     z = mu + 0.1
     _, m = jax.jit(lambda p: train.e2c_loss(model, train.TrainConfig(), p, batch, (x_t, x_t1), (mu, log_var, z),
                                             1.0))(params)
-    z_hat, (v, r) = model.step_e2c(params, z, batch[1])
+    z_hat, (v, r) = model.step_e2c(params, z, batch.action)
     mu1, log_var1 = model.encode(params, x_t1)
     kls = []
     for i in range(3):

@@ -31,10 +31,10 @@ def l1(x, y):
 
 
 def pair_distances(model: DreamingModel, params, batch, target=None):
-    """For a batch (I_t, a_t, I_t+1, goal_t+1): per pair ||f - s_t+1||_1,
+    """For a :class:`data.Batch`: per pair ||f - s_t+1||_1,
     ||s_t - s_t+1||_1, the states s_t+1, the goal probabilities H(s_t+1) and the
     reconstruction MSE of I_t+1 (NaN without a decoder)."""
-    i_t, a_t, i_t1, _ = batch
+    i_t, a_t, i_t1 = batch.image, batch.action, batch.next_image
     s_t, s_t1 = model.state(params, i_t), model.state(params, i_t1)
     f = model.step(params, s_t, a_t)
     if model.decoder is not None:

@@ -137,7 +137,7 @@ def _weighted_bce(logit, label, pos_weight, w=1.0):
 
 def open_loop_targets(model: DreamingModel, params, batch):
     """Enc(I_t+2..t+k) of a k-step window ``batch``, held fixed: (B, k-1, *state)."""
-    i_more = batch[5]
+    i_more = batch.more_images
     b, k1 = i_more.shape[:2]
     x, _ = split_mask(i_more.reshape(b * k1, *i_more.shape[2:]), 0.0)
     s = jax.lax.stop_gradient(model.state(params, x))
@@ -155,7 +155,7 @@ def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: boo
     ``member_w``: see :func:`member_goal_loss`. With ``rel_more`` (B, k-1, 3), P's
     labels at t+2..t+k, also the means of :func:`member_target_loss` (else 0, 0).
     ``targets``: :func:`open_loop_targets`, computed here when not given."""
-    a_more, _, g_more = batch[4:]
+    a_more, g_more = batch.more_actions, batch.more_goals
     b, k1 = a_more.shape[:2]
     targets = open_loop_targets(model, params, batch) if targets is None else targets
     rel = jnp.zeros((b, k1, 3)) if rel_more is None else rel_more
@@ -241,13 +241,13 @@ def decode_batch(model: DreamingModel, params, s, target=None):
 
 def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_weight, target=None, member_w=None,
                rel=None):
-    """Eq. (4) plus the goal detector's loss. ``batch`` = (I_t, a_t, I_t+1, goal_t+1)
-    with uint8 images (B, S, S, 3); ``member_w`` (K, B) weighs each transition
+    """Eq. (4) plus the goal detector's loss. ``batch``: a :class:`data.Batch` with uint8
+    images (B, S, S, 3 or 4); ``member_w`` (K, B) weighs each transition
     member's examples (``train.bootstrap``); ``rel`` (B, k+1, 3), P's labels at t..t+k
     (:func:`target_labels`), adds ``train.target_pos_weight`` times P's loss on Enc(I_t) and on
     every predicted state (and ``train.target_view_weight`` times its in-view loss).
     Returns (loss, named losses)."""
-    i_t, a_t, i_t1, g_t1 = batch[:4]
+    i_t, a_t, i_t1, g_t1 = batch.image, batch.action, batch.next_image, batch.next_goal
     (x_t, w_t), (x_t1, w_t1) = split_mask(i_t, tc.target_weight), split_mask(i_t1, tc.target_weight)
     sg = jax.lax.stop_gradient
     mu, log_var = model.encode(params, x_t)
@@ -286,9 +286,10 @@ def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_we
     if tc.still_weight:
         named["still"] = still_loss(model, params, s, member_w)
         loss = loss + tc.still_weight * named["still"]
-    targets = open_loop_targets(model, params, batch) if len(batch) > 4 else None
+    targets = open_loop_targets(model, params, batch) if batch.more_images is not None else None
     if tc.compose_weight:  # prepare() ensures the multi-step windows
-        named["compose"] = compose_loss(model, params, s_f, a_t, batch[4][:, 0], targets[:, 0], member_w)
+        named["compose"] = compose_loss(model, params, s_f, a_t, batch.more_actions[:, 0], targets[:, 0],
+                                         member_w)
         loss = loss + tc.compose_weight * named["compose"]
     rollout_pos = (0.0, 0.0)
     if targets is not None:
@@ -312,7 +313,7 @@ def e2c_loss(model, tc, params, batch, images, posterior, pos_weight):
     of I_t+1 from the predicted z^_t+1, KL(q(z_t) || N(0, 1)), and
     KL(Q^(z^_t+1) || q(z_t+1 | I_t+1)) with Q^ = N(A z_t + B u + o, A Sigma_t A^T),
     A, B, o computed at the sample z_t ~ q(z_t | I_t)."""
-    _, a_t, _, g_t1 = batch[:4]
+    a_t, g_t1 = batch.action, batch.next_goal
     x_t, x_t1 = images
     mu, log_var, z = posterior
     sg = jax.lax.stop_gradient
@@ -340,10 +341,6 @@ MIRROR_ACTION = np.array([-1.0, 1.0, -1.0], np.float32)  # (d_alpha, d_v, d_omeg
 MIRROR_REL = np.array([1.0, -1.0, 1.0], np.float32)  # P's (forward, left, in view) in the reflected world
 
 
-IMAGE_ENTRIES = (0, 2, 5)  # the image fields of a batch from ``Recording.pairs`` (k = 1: only 0 and 2)
-ACTION_ENTRIES = (1, 4)  # its action fields (k = 1: only 1)
-
-
 def mirror_batch(key, batch, rel=None):
     """``train.mirror`` (beyond the paper; the flip augmentation of driving
     networks, Bojarski et al. 2016): each window of ``batch`` is reflected about the
@@ -352,7 +349,7 @@ def mirror_batch(key, batch, rel=None):
     its columns, every action (..., 3) turns the other way (d_alpha, d_omega
     negated; the bounds are symmetric), goal labels stay, and P's labels ``rel``
     (B, k+1, 3) negate the target's left offset. Returns (batch, rel)."""
-    flip = jax.random.bernoulli(key, 0.5, (batch[1].shape[0],))
+    flip = jax.random.bernoulli(key, 0.5, (batch.action.shape[0],))
 
     def reflect(x, mirrored):
         f = flip.reshape(-1, *[1] * (x.ndim - 1))
@@ -364,7 +361,8 @@ def mirror_batch(key, batch, rel=None):
     def move(a, sign=MIRROR_ACTION):
         return reflect(a, a * sign)
 
-    out = tuple(image(x) if i in IMAGE_ENTRIES else move(x) if i in ACTION_ENTRIES else x for i, x in enumerate(batch))
+    out = batch._replace(**{n: image(x) for n, x in batch.fields_of(data.IMAGE_FIELDS).items()},
+                         **{n: move(x) for n, x in batch.fields_of(data.ACTION_FIELDS).items()})
     return out, (None if rel is None else move(rel, MIRROR_REL))
 
 
@@ -375,7 +373,7 @@ def shift_batch(key, batch, shift: int):
     the edge pixels repeated into the gap. Actions and labels stay: against 5,000
     recorded frames the model then sees the targets and walls at more places in the
     view. Target masks (a fourth channel) move with their image."""
-    off = jax.random.randint(key, (batch[1].shape[0], 2), 0, 2 * shift + 1)
+    off = jax.random.randint(key, (batch.action.shape[0], 2), 0, 2 * shift + 1)
 
     def move(x):
         lead = x.ndim - 3  # the batch axis and a window axis, if any
@@ -383,7 +381,7 @@ def shift_batch(key, batch, shift: int):
         cut = lambda xi, o: jax.lax.dynamic_slice(xi, (0,) * (lead - 1) + (o[0], o[1], 0), x.shape[1:])
         return jax.vmap(cut)(padded, off)
 
-    return tuple(move(x) if i in IMAGE_ENTRIES else x for i, x in enumerate(batch))
+    return batch._replace(**{n: move(x) for n, x in batch.fields_of(data.IMAGE_FIELDS).items()})
 
 
 def make_optimizer(tc: TrainConfig, steps_per_epoch: int):
@@ -755,7 +753,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
                     f"good checkpoint ({last}) is kept in {run}; try a lower train.lr")
             params, opt_state = params_new, opt_state_new
             ms.append(m)
-            n_pairs += len(batch[1])
+            n_pairs += len(batch.action)
             bar.set_postfix({n: f"{v:.3g}" for n, v in m.items()}, refresh=False)
         train_s = time.perf_counter() - t0
         val = [eval_step(params, jax.random.fold_in(key, 10**6 + i), b, pos_weight, t, _rel(val_rec, cfg, idx))
