@@ -41,12 +41,15 @@ def test_approach_recipe_is_the_command_line_it_replaces():
     assert recipes.collect_config("approach") == by_hand
 
 
-def test_quick_recipe_is_approach_with_a_shorter_schedule():
+def test_quick_recipe_is_approach_at_half_width_and_half_the_joint_epochs():
     quick, approach = recipes.model_config("quick", "d"), recipes.model_config("approach", "d")
-    assert quick.model == approach.model
-    assert (quick.train.epochs, quick.train.transition_epochs) < (approach.train.epochs,
-                                                                  approach.train.transition_epochs)
+    half = C.apply_overrides(approach, ["model.encoder_channels=[16,32,64,128]",
+                                        "model.decoder_channels=[128,64,32,16,3]", "model.state_channels=128",
+                                        "model.transition_channels=[256,256,128]", "train.epochs=8",
+                                        "train.lr_decay_every=6"])
+    assert quick == dataclasses.replace(half, recipe="quick")
     assert recipes.collect_config("quick") == recipes.collect_config("approach")
+    assert recipes.learn_config("quick") == dataclasses.replace(recipes.learn_config("approach"), recipe="quick")
 
 
 def test_overrides_and_given_fields_apply_on_top_and_the_default_is_approach():
@@ -80,7 +83,7 @@ def test_recipes_command_lists_each_with_its_differing_fields(capsys):
     lines = out.splitlines()
     heads = [l for l in lines if not l.startswith(" ")]
     assert [h.split(":")[0] for h in heads] == ["paper", "approach (default)", "quick"]
-    assert "no field differs" in out and "train.rollout_steps=8" in out and "train.rollout_steps=4" in out
+    assert "no field differs" in out and "train.rollout_steps=8" in out and "model.state_channels=128" in out
     assert "init_action=[0,19,0]" in out and "segmentation=true" in out
 
 

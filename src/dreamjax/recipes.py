@@ -113,15 +113,20 @@ APPROACH = Recipe(
     learn=_APPROACH_LEARN,
 )
 
+# Half the widths of every network (Appendix A's encoder, decoder, state and F): the
+# step costs about half as much, and the learners' dreams too.
+_HALF_WIDTH = {"model.encoder_channels": (16, 32, 64, 128), "model.decoder_channels": (128, 64, 32, 16, 3),
+               "model.state_channels": 128, "model.transition_channels": (256, 256, 128)}
+
 QUICK = Recipe(
     name="quick",
-    summary="the approach pipeline with a shorter model schedule, for the quickstart's 15-minute budget",
-    doc="""The approach recipe's recording and learner with 6 joint epochs, 2 transition-only
-    epochs and 4-step rollouts instead of 16, 8 and 8 (docs/learning.md has what it
-    costs and what it keeps).""",
+    summary="the approach pipeline at half the network widths and half the joint epochs, for the quickstart",
+    doc="""The approach recipe's recording and learner; every network at half its width
+    (encoder 16-128 channels, state 2x2x128, F 256-256-128) and 8 joint epochs (learning
+    rate x0.1 after 6) before the 8 transition-only epochs. Measured in docs/learning.md
+    (the quickstart): what it costs and what it keeps against the approach recipe.""",
     collect=_APPROACH_COLLECT,
-    model=({**_APPROACH_MODEL, "train.rollout_steps": 4, "train.epochs": 6, "train.lr_decay_every": 4,
-                   "train.transition_epochs": 2}),
+    model={**_APPROACH_MODEL, **_HALF_WIDTH, "train.epochs": 8, "train.lr_decay_every": 6},
     learn=_APPROACH_LEARN,
 )
 
@@ -151,9 +156,11 @@ def _resolve(cfg, recipe: Recipe, stage: str, overrides, given=None):
 
 def model_config(name: str | None, data: str, overrides=()):
     """The train-model config of recipe ``name`` for recording ``data``, ``--set`` on top."""
-    from dreamjax.dream.train import DreamConfig
+    from dreamjax.dream import train
 
-    return _resolve(DreamConfig(data=data), get(name), "model", overrides)
+    cfg = _resolve(train.DreamConfig(data=data), get(name), "model", overrides)
+    train.check_needs(cfg)  # what the recording must hold is checked when it is loaded
+    return cfg
 
 
 def learn_config(name: str | None, overrides=(), **given):

@@ -8,8 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from dreamjax import actions as A
 from dreamjax import config as C
-from dreamjax.dream import train
+from dreamjax.dream import augment, losses, train
 from dreamjax.model.dreaming import DreamingModel, ModelConfig, param_shapes
 from dreamjax.rng import make_key
 
@@ -71,13 +72,13 @@ def test_nan_or_diverged_loss_stops_and_keeps_the_last_good_checkpoint(trained, 
     data_cfg = json.load(open(os.path.join(run, "config.json")))
     data_cfg["config"] = C.to_dict(cfg)
     train.data.write_json(os.path.join(run, "config.json"), data_cfg)
-    real = train.joint_loss
+    real = losses.joint_loss
 
     def nan_loss(*args, **kw):
         loss, m = real(*args, **kw)
         return loss * jnp.nan, {**m, "loss": loss * jnp.nan}
 
-    monkeypatch.setattr(train, "joint_loss", nan_loss)
+    monkeypatch.setattr(losses, "joint_loss", nan_loss)
     with pytest.raises(train.TrainingError, match=r"loss became nan at epoch 3, step 1.*last good checkpoint "
                                                   r"\(epoch 2\)"):
         train.train(run, cfg, resume=True, progress=False)
@@ -89,7 +90,7 @@ def test_nan_or_diverged_loss_stops_and_keeps_the_last_good_checkpoint(trained, 
         loss, m = real(*args, **kw)
         return loss * 1e5, {**m, "loss": loss * 1e5}
 
-    monkeypatch.setattr(train, "joint_loss", diverged)
+    monkeypatch.setattr(losses, "joint_loss", diverged)
     with pytest.raises(train.TrainingError, match=r"at epoch 3, step 1, over 1000 x the first epoch's mean .*"
                                                   r"diverged.*last good checkpoint \(epoch 2\)"):
         train.train(run, cfg, resume=True, progress=False)
@@ -136,7 +137,7 @@ def test_multi_step_terms_follow_the_open_loop_dream(trained, tiny_recording, tm
     i_t, a_t, _, _, a_more, i_more, g_more = batch
     s = model.state(params, i_t)
     f1 = model.step(params, s, a_t)
-    state, goal, pos = train.rollout_terms(model, params, f1[None], batch, 2.0)
+    state, goal, pos = losses.rollout_terms(model, params, f1[None], batch, 2.0)
     f2 = model.step(params, f1, a_more[:, 0])
     f3 = model.step(params, f2, a_more[:, 1])
     enc = lambda x: model.state(params, x)
@@ -195,10 +196,10 @@ def test_bootstrap_counts_weigh_each_members_examples(tiny_recording):
     label = jnp.array([True, False, False, True])
     w = jnp.array([[1.0, 2.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0]])
     sse = jnp.sum((f - target) ** 2, axis=(2, 3, 4))
-    np.testing.assert_allclose(train.member_state_loss(f, target, w), jnp.mean(w * sse), rtol=1e-5)
-    np.testing.assert_allclose(train.member_state_loss(f, target, jnp.ones((3, 4))),
-                               train.member_state_loss(f, target), rtol=1e-6)
-    both = lambda f: train.member_state_loss(f, target, w) + train.member_goal_loss(model, params, f, label, 2.0,
+    np.testing.assert_allclose(losses.member_state_loss(f, target, w), jnp.mean(w * sse), rtol=1e-5)
+    np.testing.assert_allclose(losses.member_state_loss(f, target, jnp.ones((3, 4))),
+                               losses.member_state_loss(f, target), rtol=1e-6)
+    both = lambda f: losses.member_state_loss(f, target, w) + losses.member_goal_loss(model, params, f, label, 2.0,
                                                                                       True, w)
     g = jax.grad(both)(f)
     assert np.all(np.asarray(g[1]) == 0) and np.all(np.asarray(g[0, 2]) == 0)
@@ -242,7 +243,7 @@ def test_goal_loss_shapes_the_dream_only_when_asked(trained, tiny_recording):
 
     def loss(p, shape):
         f = model.step_members(p, model.tile(model.state(p, i_t)), a_t)
-        return train.member_goal_loss(model, p, f, g_t1, 2.0, shape)
+        return losses.member_goal_loss(model, p, f, g_t1, 2.0, shape)
 
     for shape in (False, True):
         grads = jax.jit(jax.grad(loss), static_argnums=1)(params, shape)
@@ -259,7 +260,7 @@ def test_goal_weight_scales_only_the_goal_terms(trained, tiny_recording):
     named = {}
     for w in (1.0, 7.0):
         tc = dataclasses.replace(saved.train, rollout_steps=3, goal_weight=w)
-        named[w] = train.joint_loss(model, tc, params, make_key(1), batch, 2.0)[1]
+        named[w] = losses.joint_loss(model, tc, params, make_key(1), batch, 2.0)[1]
     goal = named[1.0]["goal"] + named[1.0]["rollout_goal"]
     assert float(goal) > 0
     np.testing.assert_allclose(named[7.0]["loss"] - named[1.0]["loss"], 6.0 * goal, rtol=1e-4)
@@ -277,7 +278,7 @@ def test_the_future_terms_can_be_kept_from_the_decoder_or_the_encoder(trained, t
 
     def run(**fields):
         tc = dataclasses.replace(saved.train, rollout_steps=3, **fields)
-        loss = lambda p: train.joint_loss(model, tc, p, make_key(1), batch, 2.0)
+        loss = lambda p: losses.joint_loss(model, tc, p, make_key(1), batch, 2.0)
         return jax.jit(jax.grad(lambda p: loss(p)[0]))(params), loss(params)[1]
 
     def close(a, b):
@@ -295,7 +296,7 @@ def test_the_future_terms_can_be_kept_from_the_decoder_or_the_encoder(trained, t
         assert close(held[other], plain[other]) and not close(held[other], no_future[other])
         assert close(held["transition"], plain["transition"])
         for variant in ("standard_reward", "e2c"):
-            with pytest.raises(train.TrainingError, match=f"model.variant={variant} "):
+            with pytest.raises(train.TrainingError, match=f"got model.variant={variant}"):
                 train.train(str(tmp_path / variant), tiny_cfg(tiny_recording, f"train.{field}=false",
                                                               f"model.variant={variant}"), progress=False)
             assert not os.path.exists(tmp_path / variant / "state.json")
@@ -307,7 +308,7 @@ def test_decode_batch_decodes_each_group_with_its_targets_decoder():
     params = model.init(make_key(0))
     s = jax.random.normal(make_key(1), (2, 4, 2, 2, 8))  # (n, B = 2 groups of 2, *state)
     target = jnp.array([2, 0])
-    out = train.decode_batch(model, params, s, target)
+    out = losses.decode_batch(model, params, s, target)
     assert out.shape == (2, 4, 32, 32, 3)
     for g, t in enumerate((2, 0)):
         np.testing.assert_allclose(out[:, 2 * g : 2 * g + 2], jax.vmap(lambda x: model.decode(params, x, t))(
@@ -319,9 +320,9 @@ def test_the_transition_epochs_fit_the_states_alone(trained, tiny_recording):
     rec = train.data.load(tiny_recording)
     batch = rec.pairs(rec.window_pairs(3)[:4], k=3)
     tc = dataclasses.replace(saved.train, rollout_steps=3, still_weight=2.0, future_weight=0.25)
-    named = train.joint_loss(model, tc, params, make_key(1), batch, 2.0)[1]
+    named = losses.joint_loss(model, tc, params, make_key(1), batch, 2.0)[1]
     want = 0.25 * (named["state"] + named["rollout_state"]) + 2.0 * named["still"]
-    np.testing.assert_allclose(train.state_terms(tc, named), want, rtol=1e-6)
+    np.testing.assert_allclose(losses.state_terms(tc, named), want, rtol=1e-6)
     assert float(named["future_recon"]) > 0 and float(named["goal"]) > 0  # in the joint loss, not in these
 
 
@@ -334,10 +335,10 @@ def test_target_weight_counts_target_pixels_more(seg_recording, tmp_path):
     target = plain.segmentation == plain.manifest["segmentation_classes"].index("target")
     assert rec.images.shape == plain.images.shape[:3] + (4,) and target.any() and not target.all()
     np.testing.assert_array_equal(rec.images[..., :3], plain.images)
-    x, w = train.split_mask(rec.images, 3.0)
+    x, w = losses.split_mask(rec.images, 3.0)
     np.testing.assert_array_equal(w[..., 0], 1.0 + 3.0 * target)
     np.testing.assert_allclose(x, plain.images / 255.0, atol=1e-7)
-    assert np.all(train.split_mask(plain.images, 3.0)[1] == 1.0)
+    assert np.all(losses.split_mask(plain.images, 3.0)[1] == 1.0)
 
     run = str(tmp_path / "tw")
     train.train(run, tiny_cfg(seg_recording, "train.epochs=1", "train.target_weight=5"), progress=False)
@@ -348,7 +349,7 @@ def test_target_weight_counts_target_pixels_more(seg_recording, tmp_path):
 
     def recon(w):
         tc = dataclasses.replace(cfg.train, target_weight=w)
-        named = train.joint_loss(model, tc, params, make_key(1), batch, 1.0)[1]
+        named = losses.joint_loss(model, tc, params, make_key(1), batch, 1.0)[1]
         return float(named["recon"]), float(named["future_recon"])
 
     r0, r1, r2 = recon(0.0), recon(1.0), recon(2.0)
@@ -359,9 +360,9 @@ def test_target_weight_counts_target_pixels_more(seg_recording, tmp_path):
 
 
 def test_target_weight_needs_masks_and_a_decoder(tiny_recording, seg_recording, tmp_path):
-    with pytest.raises(train.TrainingError, match=r"needs segmentation masks; record with `collect --segmentation`"):
+    with pytest.raises(train.TrainingError, match=r"train.target_weight=5 needs segmentation masks \(record with `collect --segmentation`\)"):
         train.train(str(tmp_path / "a"), tiny_cfg(tiny_recording, "train.target_weight=5"), progress=False)
-    with pytest.raises(train.TrainingError, match="model.variant=standard_reward has none"):
+    with pytest.raises(train.TrainingError, match="train.target_weight=5 needs a model with a decoder.*; got model.variant=standard_reward"):
         train.train(str(tmp_path / "b"), tiny_cfg(seg_recording, "train.target_weight=5",
                                                   "model.variant=standard_reward"), progress=False)
     with pytest.raises(train.TrainingError, match="must be >= 0"):
@@ -397,7 +398,7 @@ def _head_window(recording, model, params, saved):
     idx = rec.window_pairs(3)[:4]
     batch, rel = rec.pairs(idx, k=3), train._rel(rec, saved, idx)
     rel[:, :, 2] = np.arange(16).reshape(4, 4) % 3 > 0
-    named = train.joint_loss(model, saved.train, params, make_key(1), batch, 1.0, rel=rel)[1]
+    named = losses.joint_loss(model, saved.train, params, make_key(1), batch, 1.0, rel=rel)[1]
     i_t, a_t, _, _, a_more, _, _ = batch
     mu = model.state(params, i_t)
     s = mu + jnp.exp(0.5 * model.encode(params, i_t)[1]) * jax.random.normal(make_key(1), mu.shape)
@@ -429,11 +430,11 @@ def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, he
     err = lambda x, j: jnp.mean(rel[:, j, 2] * jnp.sum((model.target_position(params, x) - rel[:, j, :2]) ** 2, -1))
     np.testing.assert_allclose(named["target_pos"], err(mu, 0) + err(f1, 1) + (err(f2, 2) + err(f3, 3)) / 2,
                                rtol=1e-4)
-    plain = train.joint_loss(model, saved.train, params, make_key(1), batch, 1.0)[1]
+    plain = losses.joint_loss(model, saved.train, params, make_key(1), batch, 1.0)[1]
     assert "target_pos" not in plain
     np.testing.assert_allclose(named["loss"] - plain["loss"], 10 * named["target_pos"] + 5 * named["target_view"],
                                rtol=1e-4)
-    grads = jax.jit(jax.grad(lambda p: train.joint_loss(model, saved.train, p, make_key(1), batch, 1.0, rel=rel)[1]
+    grads = jax.jit(jax.grad(lambda p: losses.joint_loss(model, saved.train, p, make_key(1), batch, 1.0, rel=rel)[1]
                              ["target_pos"]))(params)
     for part in ("encoder", "transition", "target_head"):
         assert float(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(grads[part]))) > 0, part
@@ -461,10 +462,10 @@ def test_target_view_head_learns_whether_the_target_is_in_view(tiny_recording, h
     np.testing.assert_allclose(named["target_pos"], err(mu, 0) + err(f1, 1) + (err(f2, 2) + err(f3, 3)) / 2,
                                rtol=1e-4)
     no_view = dataclasses.replace(saved.train, target_view_weight=0.0)
-    plain = train.joint_loss(model, no_view, params, make_key(1), batch, 1.0, rel=rel)[1]
+    plain = losses.joint_loss(model, no_view, params, make_key(1), batch, 1.0, rel=rel)[1]
     np.testing.assert_allclose(named["loss"] - plain["loss"], 5 * named["target_view"], rtol=1e-4)
     for bad in ("train.target_view_weight=-1", "train.target_pos_weight=0"):
-        with pytest.raises(train.TrainingError, match="target_view_weight must be >= 0 and needs"):
+        with pytest.raises(train.TrainingError, match="target_view_weight( must be >= 0|=1 needs the target head)"):
             train.prepare(tiny_cfg(tiny_recording, "train.target_view_weight=1", bad), rec)
 
 
@@ -478,7 +479,7 @@ def test_target_pos_weight_needs_poses_and_a_plain_variant(tiny_recording):
     with pytest.raises(train.TrainingError, match="needs every frame's pose"):
         train.prepare(cfg, dataclasses.replace(rec, poses=None))
     for bad in ("model.variant=tsd", "model.variant=e2c"):
-        with pytest.raises(train.TrainingError, match="not implemented for model.variant"):
+        with pytest.raises(train.TrainingError, match="train.target_pos_weight=1 needs a variant other than"):
             train.prepare(tiny_cfg(tiny_recording, "train.target_pos_weight=1", bad), rec)
     with pytest.raises(train.TrainingError, match="target_pos_weight must be >= 0"):
         train.prepare(tiny_cfg(tiny_recording, "train.target_pos_weight=-1"), rec)
@@ -492,8 +493,8 @@ def test_mirror_reflects_half_the_windows_consistently(seg_recording):
     rec = train.with_target_mask(train.data.load(seg_recording))
     idx = rec.window_pairs(3)
     batch, rel = rec.pairs(idx, k=3), train.target_labels(rec, rec.pair_frame[idx][:, None] + np.arange(4))
-    out, out_rel = train.mirror_batch(make_key(3), batch, rel)
-    again, _ = train.mirror_batch(make_key(3), batch, rel)
+    out, out_rel = augment.mirror_batch(make_key(3), batch, rel)
+    again, _ = augment.mirror_batch(make_key(3), batch, rel)
     flip = np.asarray(out.action[:, 0] != batch.action[:, 0])
     assert 0 < flip.sum() < len(flip)
     for x, y, z in zip(batch, out, again):
@@ -523,7 +524,7 @@ def test_mirror_reflects_half_the_windows_consistently(seg_recording):
 
     idx = np.arange(rec.num_pairs)  # one-step pairs: every frame but the last of each episode
     pairs, rel = rec.pairs(idx), train.target_labels(rec, rec.pair_frame[idx][:, None] + np.arange(2))
-    out, out_rel = train.mirror_batch(make_key(4), pairs, rel)
+    out, out_rel = augment.mirror_batch(make_key(4), pairs, rel)
     assert out.more_images is None and 0 < np.sum(out.action[:, 0] != pairs.action[:, 0]) < len(idx)
     for images, labels in ((pairs.image, rel[:, 0]), (out.image, out_rel[:, 0]), (out.next_image, out_rel[:, 1])):
         agree, n = side_agrees(images, np.asarray(labels))
@@ -544,8 +545,8 @@ def test_shift_translates_each_window_as_one(seg_recording):
     original cut at one offset, found here by search; actions and labels stay."""
     rec = train.with_target_mask(train.data.load(seg_recording))
     batch = rec.pairs(rec.window_pairs(3), k=3)
-    out = train.shift_batch(make_key(5), batch, 2)
-    for x, y in zip(out, train.shift_batch(make_key(5), batch, 2)):
+    out = augment.shift_batch(make_key(5), batch, 2)
+    for x, y in zip(out, augment.shift_batch(make_key(5), batch, 2)):
         np.testing.assert_array_equal(x, y)  # the key fixes the offsets
     for name in ("action", "next_goal", "more_actions", "more_goals"):
         np.testing.assert_array_equal(getattr(out, name), getattr(batch, name))
@@ -582,7 +583,7 @@ def test_still_weight_trains_the_transition_to_hold_the_state_under_no_motion(tr
     model, params, saved = train.load_run(trained)
     rec = train.data.load(tiny_recording)
     batch = rec.pairs(np.arange(6))
-    named = {w: train.joint_loss(model, dataclasses.replace(saved.train, still_weight=w), params, make_key(1),
+    named = {w: losses.joint_loss(model, dataclasses.replace(saved.train, still_weight=w), params, make_key(1),
                                  batch, 2.0)[1] for w in (0.0, 3.0)}
     assert "still" not in named[0.0] and float(named[3.0]["still"]) > 0
     np.testing.assert_allclose(named[3.0]["loss"] - named[0.0]["loss"], 3.0 * named[3.0]["still"], rtol=1e-4)
@@ -590,8 +591,8 @@ def test_still_weight_trains_the_transition_to_hold_the_state_under_no_motion(tr
     s = model.state(params, batch.image)
     by_hand = np.mean(np.sum((np.asarray(model.step(params, s, jnp.zeros((6, 3)))) - np.asarray(s)) ** 2,
                              axis=(1, 2, 3)))
-    np.testing.assert_allclose(train.still_loss(model, params, s), by_hand, rtol=1e-5)
-    grads = jax.jit(jax.grad(lambda p: train.still_loss(model, p, model.state(p, batch.image))))(params)
+    np.testing.assert_allclose(losses.still_loss(model, params, s), by_hand, rtol=1e-5)
+    grads = jax.jit(jax.grad(lambda p: losses.still_loss(model, p, model.state(p, batch.image))))(params)
     norm = lambda tree: float(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(tree)))
     assert norm(grads["transition"]) > 0 and norm(grads["encoder"]) == 0
 
@@ -607,7 +608,7 @@ def test_compose_weight_trains_two_recorded_steps_taken_as_one(trained, tiny_rec
     rec = train.data.load(tiny_recording)
     batch = rec.pairs(rec.window_pairs(3)[:4], k=3)
     tc = dataclasses.replace(saved.train, rollout_steps=3)
-    named = {w: train.joint_loss(model, dataclasses.replace(tc, compose_weight=w), params, make_key(1), batch,
+    named = {w: losses.joint_loss(model, dataclasses.replace(tc, compose_weight=w), params, make_key(1), batch,
                                  2.0)[1] for w in (0.0, 4.0)}
     assert "compose" not in named[0.0]
     np.testing.assert_allclose(named[4.0]["loss"] - named[0.0]["loss"], 4.0 * named[4.0]["compose"], rtol=1e-4)
@@ -615,13 +616,13 @@ def test_compose_weight_trains_two_recorded_steps_taken_as_one(trained, tiny_rec
     i_t, a_t, _, _, a_more, i_more, _ = batch
     mu, log_var = model.encode(params, i_t)
     s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(make_key(1), mu.shape)
-    two = model.step(params, s, train.A.compose(a_t, a_more[:, 0]))
+    two = model.step(params, s, A.compose(a_t, a_more[:, 0]))
     by_hand = np.mean(np.sum((np.asarray(two) - np.asarray(model.state(params, i_more[:, 0]))) ** 2, axis=(1, 2, 3)))
     np.testing.assert_allclose(named[4.0]["compose"], by_hand, rtol=1e-4)
     assert not np.allclose(two, model.step(params, model.step(params, s, a_t), a_more[:, 0]))  # a term to learn
 
     for bad in ("train.compose_weight=-1", "train.rollout_steps=1", "model.action_input=action"):
-        with pytest.raises(train.TrainingError, match="compose_weight must be >= 0 and needs"):
+        with pytest.raises(train.TrainingError, match="compose_weight( must be >= 0|=1 needs (multi-step windows|model.action_input=pose))"):
             train.prepare(tiny_cfg(tiny_recording, "train.compose_weight=1", "train.rollout_steps=2",
                                    "model.action_input=pose", bad), rec)
 

@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dreamjax import actions as A
-from dreamjax.dream import train
+from dreamjax.dream import losses, train
 from dreamjax.model.dreaming import DreamingModel, ModelConfig
 from dreamjax.rng import make_key
 
@@ -36,7 +36,7 @@ def test_e2c_transition_kl_matches_the_dense_formula(tiny_recording):
     x_t, x_t1 = (jnp.asarray(b, jnp.float32) / 255.0 for b in (batch.image, batch.next_image))
     mu, log_var = model.encode(params, x_t)
     z = mu + 0.1
-    _, m = jax.jit(lambda p: train.e2c_loss(model, train.TrainConfig(), p, batch, (x_t, x_t1), (mu, log_var, z),
+    _, m = jax.jit(lambda p: losses.e2c_loss(model, train.TrainConfig(), p, batch, (x_t, x_t1), (mu, log_var, z),
                                             1.0))(params)
     z_hat, (v, r) = model.step_e2c(params, z, batch.action)
     mu1, log_var1 = model.encode(params, x_t1)

@@ -24,13 +24,16 @@ one step in seven and, measured here, D2 0.390 against conv's 0.288).
 
 ``train.transition_epochs`` n > 0 (beyond the paper) adds n epochs after the joint
 ones in which only the transition (F and G) learns, the encoder, decoder, R and P held
-where the joint epochs left them (:func:`transition_only`), on the state terms alone
-(:func:`state_terms`). In the joint loss the decoded image's error and the heads' terms
+where the joint epochs left them (``losses.transition_only``), on the state terms alone
+(``losses.state_terms``). In the joint loss the decoded image's error and the heads' terms
 outweigh the state's error many times over (on ``runs/fvs_gsvpsc``'s validation pairs,
 weighted: 93 for the image, 103 and 74 for P's position and in-view terms, 12 for R's,
 against 3.3 for the one-step state), and f matched what they read, not the encoder's
 state: D1 1.09. Fitted to the frozen encodings' state error alone, f reached D1 0.79
 (README).
+
+The loss itself, a sum of named terms, and what each optional term needs are in
+``dream/losses.py``; the batch augmentations in ``dream/augment.py``.
 
 Shell: a run folder with ``config.json``, ``metrics.json``, an Orbax checkpoint per
 epoch and ``state.json`` naming the last good one; ``--resume`` continues from it
@@ -53,9 +56,9 @@ import optax
 from tqdm import tqdm
 
 from dreamjax.rng import make_key
-from dreamjax import actions as A
 from dreamjax import config as C
 from dreamjax import data
+from dreamjax.dream import augment, losses
 from dreamjax.errors import StageError
 from dreamjax.model import pretrained
 from dreamjax.model.dreaming import TARGET_SCALE_M, DreamingModel, ModelConfig, occupancy_images, param_shapes
@@ -113,277 +116,6 @@ class TrainingError(StageError):
     """Training cannot go on (NaN loss, bad run folder, bad checkpoint)."""
 
 
-# -- the pure core ------------------------------------------------------------------
-def _sse(x, y, w=1.0):
-    """Sum of (pixel-weighted, w broadcasting to x) squared errors over all but the batch axis, (B,)."""
-    return jnp.sum(w * (x - y) ** 2, axis=tuple(range(1, x.ndim)))
-
-
-def split_mask(images, target_weight: float):
-    """uint8 images (..., S, S, 3 or 4) -> (float RGB in [0, 1], pixel weights (..., S, S, 1)).
-    A fourth channel (from :func:`with_target_mask`) marks target pixels, which weigh
-    1 + ``target_weight``; without it every weight is 1."""
-    x = images[..., :3].astype(jnp.float32) / 255.0
-    if images.shape[-1] == 3:
-        return x, jnp.ones(x.shape[:-1] + (1,), jnp.float32)
-    return x, 1.0 + target_weight * (images[..., 3:] > 0).astype(jnp.float32)
-
-
-def _weighted_bce(logit, label, pos_weight, w=1.0):
-    """Class-weighted logistic loss, each example weighed by ``w`` (broadcast to (B,))."""
-    label = label.astype(jnp.float32)
-    return jnp.mean(w * (pos_weight * label * jax.nn.softplus(-logit) + (1 - label) * jax.nn.softplus(logit)))
-
-
-def open_loop_targets(model: DreamingModel, params, batch):
-    """Enc(I_t+2..t+k) of a k-step window ``batch``, held fixed: (B, k-1, *state)."""
-    i_more = batch.more_images
-    b, k1 = i_more.shape[:2]
-    x, _ = split_mask(i_more.reshape(b * k1, *i_more.shape[2:]), 0.0)
-    s = jax.lax.stop_gradient(model.state(params, x))
-    return s.reshape(b, k1, *s.shape[1:])
-
-
-def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: bool = False, member_w=None,
-                  rel_more=None, targets=None):
-    """Multi-step terms (``train.rollout_steps`` k > 1, beyond the paper's one-step
-    Eq. 3): from the first predictions f (K, B, *state) (one per ensemble member),
-    keep stepping open loop with a_t+1..t+k-1 and add, for each predicted state, its
-    L2 distance to Enc(I_t+j) (held fixed) and the goal loss of R on it (labels
-    goal_t+j), so that dreams stay on the encoder's states and R recognises goals in
-    dreamed states. Means over the k-1 steps and the members. ``shape`` and
-    ``member_w``: see :func:`member_goal_loss`. With ``rel_more`` (B, k-1, 3), P's
-    labels at t+2..t+k, also the means of :func:`member_target_loss` (else 0, 0).
-    ``targets``: :func:`open_loop_targets`, computed here when not given."""
-    a_more, g_more = batch.more_actions, batch.more_goals
-    b, k1 = a_more.shape[:2]
-    targets = open_loop_targets(model, params, batch) if targets is None else targets
-    rel = jnp.zeros((b, k1, 3)) if rel_more is None else rel_more
-
-    def step(f, inp):
-        a, target, label, r = inp
-        f = model.step_members(params, f, a)
-        pos = (0.0, 0.0) if rel_more is None else member_target_loss(model, params, f, r, member_w)
-        return f, (member_state_loss(f, target, member_w),
-                   member_goal_loss(model, params, f, label, pos_weight, shape, member_w), pos)
-
-    _, (state, goal, pos) = jax.lax.scan(step, f, tuple(jnp.swapaxes(v, 0, 1) for v in (a_more, targets, g_more, rel)))
-    return state.mean(), goal.mean(), jax.tree_util.tree_map(jnp.mean, pos)
-
-
-def member_target_loss(model: DreamingModel, params, f, rel, member_w=None):
-    """``train.target_pos_weight`` and ``target_view_weight``: (mean over members and
-    batch of v ||P(f_k) - o||^2, and of P's in-view logistic loss against v, 0 without
-    ``model.target_view``), f (K, B, *state), rel (B, 3) = (offset o (2,), in view v)
-    (:func:`target_labels`); the gradient reaches the states, so whatever produced them
-    learns to keep the target."""
-    w = 1.0 if member_w is None else member_w
-    if model.cfg.target_view:
-        pos, logits = jax.vmap(lambda x: model.target_read(params, x))(f)
-        view = _weighted_bce(logits, rel[:, 2], 1.0, w)
-    else:
-        pos, view = jax.vmap(lambda x: model.target_position(params, x))(f), 0.0
-    return jnp.mean(w * rel[:, 2] * jnp.sum((pos - rel[:, :2]) ** 2, axis=-1)), view
-
-
-def member_state_loss(f, target, member_w=None):
-    """Mean over members and batch of ||f_k - target||^2: f (K, B, *state); each
-    member's examples weighed by ``member_w`` (K, B) when given."""
-    sse = jax.vmap(_sse, in_axes=(0, None))(f, target)
-    return jnp.mean((1.0 if member_w is None else member_w) * sse)
-
-
-def still_loss(model: DreamingModel, params, s, member_w=None):
-    """``train.still_weight``: mean over members and batch of ||f_k(s, 0) - s||^2 for
-    states s (B, *state), held fixed. The office is static, so the action (0, 0, 0),
-    which does not move the robot, leaves the next view as it is; random actions seldom
-    come near it, and an unconstrained f moves the state as far under it as under full
-    speed ahead (measured in the README)."""
-    s = jax.lax.stop_gradient(s)
-    return member_state_loss(model.step_members(params, model.tile(s), jnp.zeros((s.shape[0], 3))), s, member_w)
-
-
-def compose_loss(model: DreamingModel, params, s, a_t, a_next, target, member_w=None):
-    """``train.compose_weight``: mean over members and batch of ||f_k(s_t, a_t o a_t+1)
-    - Enc(I_t+2)||^2, the two recorded steps taken as one (``actions.compose``), with
-    s_t (B, *state), actions (B, 3) and the target Enc(I_t+2) (B, *state), held
-    fixed (:func:`open_loop_targets`). For a model that reads the pose change (``model.action_input=pose``) this
-    covers turns and moves up to twice one action's, where single random steps are
-    rare: learners otherwise find, e.g., turning near 60 degrees every step, under
-    which the dream hallucinates goals (measured in the README)."""
-    f = model.step_members(params, model.tile(s), A.compose(a_t, a_next, jnp))
-    return member_state_loss(f, target, member_w)
-
-
-def member_goal_loss(model: DreamingModel, params, f, label, pos_weight, shape: bool = False, member_w=None):
-    """R's loss on every member's prediction f (K, B, *state), averaged (member k's
-    examples weighed by ``member_w`` (K, B) when given, :func:`bootstrap_counts`). The
-    predictions are held fixed unless ``shape`` (``train.goal_shapes_dream``): then
-    the loss also trains the transition and the encoder to keep in the dream what
-    tells goals apart, as reward heads shape the latent in PlaNet and Dreamer."""
-    logits = jax.vmap(lambda x: model.goal_logit(params, x))(f if shape else jax.lax.stop_gradient(f))
-    return _weighted_bce(logits, label, pos_weight, 1.0 if member_w is None else member_w)  # (K, B), label (B,)
-
-
-def decode_batch(model: DreamingModel, params, s, target=None):
-    """Dec of states s (n, B, *state) -> images (n, B, S, S, 3) in one decoder pass.
-    For a tsd batch grouped by target (``target`` (G,), B = G * m, group g's rows
-    decoded by decoder ``target[g]``) each group's rows of all n are decoded together."""
-    n, b = s.shape[:2]
-    if model.cfg.variant == "tsd" and jnp.ndim(target) == 1:
-        g = target.shape[0]
-        grouped = s.reshape(n, g, b // g, *s.shape[2:]).swapaxes(0, 1)  # (G, n, m, *state)
-        out = model.decode_grouped(params, grouped.reshape(g, n * (b // g), *s.shape[2:]), target)
-        return out.reshape(g, n, b // g, *out.shape[2:]).swapaxes(0, 1).reshape(n, b, *out.shape[2:])
-    out = model.decode(params, s.reshape(n * b, *s.shape[2:]), target)
-    return out.reshape(n, b, *out.shape[1:])
-
-
-def joint_loss(model: DreamingModel, tc: TrainConfig, params, key, batch, pos_weight, target=None, member_w=None,
-               rel=None):
-    """Eq. (4) plus the goal detector's loss. ``batch``: a :class:`data.Batch` with uint8
-    images (B, S, S, 3 or 4); ``member_w`` (K, B) weighs each transition
-    member's examples (``train.bootstrap``); ``rel`` (B, k+1, 3), P's labels at t..t+k
-    (:func:`target_labels`), adds ``train.target_pos_weight`` times P's loss on Enc(I_t) and on
-    every predicted state (and ``train.target_view_weight`` times its in-view loss).
-    Returns (loss, named losses)."""
-    i_t, a_t, i_t1, g_t1 = batch.image, batch.action, batch.next_image, batch.next_goal
-    (x_t, w_t), (x_t1, w_t1) = split_mask(i_t, tc.target_weight), split_mask(i_t1, tc.target_weight)
-    sg = jax.lax.stop_gradient
-    mu, log_var = model.encode(params, x_t)
-    mu1 = model.state(params, x_t1)
-    if tc.stop_grad_target:
-        mu1 = sg(mu1)
-    if model.cfg.variant == "e2c":
-        s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
-        return e2c_loss(model, tc, params, batch, (x_t, x_t1), (mu, log_var, s), pos_weight)
-    if not model.cfg.has_decoder:  # standard_reward, imagenet, occupancy
-        fk = model.step_members(params, model.tile(sg(mu)), a_t)
-        state = member_state_loss(fk, sg(mu1), member_w)
-        goal = _weighted_bce(model.goal_logit(params, mu1), g_t1, pos_weight) + \
-            member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
-        loss = tc.goal_weight * goal + tc.future_weight * state
-        named = {"state": state, "goal": goal}
-        s = s_f = mu
-    else:
-        s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
-        s_f = s if tc.future_trains_encoder else sg(s)  # the state the transition's terms start from
-        fk = model.step_members(params, model.tile(s_f), a_t)
-        f = fk.mean(axis=0)  # the ensemble's prediction (the single f for ensemble 1)
-        if tc.future_trains_decoder:
-            now, nxt = decode_batch(model, params, jnp.stack([s, f]), target)  # one decoder pass for both
-        else:
-            held = {**params, "decoder": sg(params["decoder"])}
-            now, nxt = (decode_batch(model, p, x[None], target)[0] for p, x in ((params, s), (held, f)))
-        recon = jnp.mean(_sse(now, x_t, w_t))
-        future_recon = jnp.mean(_sse(nxt, x_t1, w_t1))
-        kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=tuple(range(1, mu.ndim))))  # Eq. 1
-        state = member_state_loss(fk, mu1, member_w)
-        goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
-            member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
-        loss = recon + tc.kl_weight * kl + tc.future_weight * (state + future_recon) + tc.goal_weight * goal
-        named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
-    if tc.still_weight:
-        named["still"] = still_loss(model, params, s, member_w)
-        loss = loss + tc.still_weight * named["still"]
-    targets = open_loop_targets(model, params, batch) if batch.more_images is not None else None
-    if tc.compose_weight:  # prepare() ensures the multi-step windows
-        named["compose"] = compose_loss(model, params, s_f, a_t, batch.more_actions[:, 0], targets[:, 0],
-                                         member_w)
-        loss = loss + tc.compose_weight * named["compose"]
-    rollout_pos = (0.0, 0.0)
-    if targets is not None:
-        named["rollout_state"], named["rollout_goal"], rollout_pos = rollout_terms(
-            model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w,
-            None if rel is None else rel[:, 2:], targets)
-        loss = loss + tc.future_weight * named["rollout_state"] + tc.goal_weight * named["rollout_goal"]
-    if rel is not None:
-        parts = (member_target_loss(model, params, mu[None], rel[:, 0]),
-                 member_target_loss(model, params, fk, rel[:, 1], member_w), rollout_pos)
-        named["target_pos"] = sum(p[0] for p in parts)
-        loss = loss + tc.target_pos_weight * named["target_pos"]
-        if model.cfg.target_view:
-            named["target_view"] = sum(p[1] for p in parts)
-            loss = loss + tc.target_view_weight * named["target_view"]
-    return loss, {"loss": loss, **named}
-
-
-def e2c_loss(model, tc, params, batch, images, posterior, pos_weight):
-    """E2C's bound (Watter et al. 2015, Eq. 12): reconstructions of I_t from z_t and
-    of I_t+1 from the predicted z^_t+1, KL(q(z_t) || N(0, 1)), and
-    KL(Q^(z^_t+1) || q(z_t+1 | I_t+1)) with Q^ = N(A z_t + B u + o, A Sigma_t A^T),
-    A, B, o computed at the sample z_t ~ q(z_t | I_t)."""
-    a_t, g_t1 = batch.action, batch.next_goal
-    x_t, x_t1 = images
-    mu, log_var, z = posterior
-    sg = jax.lax.stop_gradient
-    z_hat, (v, r) = model.step_e2c(params, z, a_t)
-    mu1, log_var1 = model.encode(params, x_t1)
-    b = x_t.shape[0]
-    both = model.decode(params, jnp.concatenate([z, z_hat]))
-    recon, future_recon = jnp.mean(_sse(both[:b], x_t)), jnp.mean(_sse(both[b:], x_t1))
-    kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(log_var) - 1.0 - log_var, axis=-1))
-    # Predicted covariance C = A diag(s2) A^T, A = I + v r^T; only diag(C) and log det C are needed.
-    s2, inv1 = jnp.exp(log_var), jnp.exp(-log_var1)
-    rs2 = jnp.sum(r * s2 * r, axis=-1, keepdims=True)
-    diag_c = s2 + 2.0 * v * r * s2 + v**2 * rs2
-    logdet_c = jnp.sum(log_var, -1) + 2.0 * jnp.log(jnp.abs(1.0 + jnp.sum(r * v, -1)) + 1e-6)
-    kl_t = 0.5 * (jnp.sum(diag_c * inv1 + (mu1 - z_hat) ** 2 * inv1 - 1.0 + log_var1, -1) - logdet_c)
-    state = jnp.mean(kl_t)
-    goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
-        _weighted_bce(model.goal_logit(params, sg(z_hat)), g_t1, pos_weight)
-    loss = recon + tc.kl_weight * kl + future_recon + tc.future_weight * state + tc.goal_weight * goal
-    return loss, {"loss": loss, "recon": recon, "kl": kl, "state": state, "future_recon": future_recon,
-                  "goal": goal}
-
-
-MIRROR_ACTION = np.array([-1.0, 1.0, -1.0], np.float32)  # (d_alpha, d_v, d_omega) of the reflected move
-MIRROR_REL = np.array([1.0, -1.0, 1.0], np.float32)  # P's (forward, left, in view) in the reflected world
-
-
-def mirror_batch(key, batch, rel=None):
-    """``train.mirror`` (beyond the paper; the flip augmentation of driving
-    networks, Bojarski et al. 2016): each window of ``batch`` is reflected about the
-    camera's vertical axis with probability 1/2, drawn from ``key``. The reflected
-    window is the same move in the mirrored room: every image (..., S, S, C) flips
-    its columns, every action (..., 3) turns the other way (d_alpha, d_omega
-    negated; the bounds are symmetric), goal labels stay, and P's labels ``rel``
-    (B, k+1, 3) negate the target's left offset. Returns (batch, rel)."""
-    flip = jax.random.bernoulli(key, 0.5, (batch.action.shape[0],))
-
-    def reflect(x, mirrored):
-        f = flip.reshape(-1, *[1] * (x.ndim - 1))
-        return jnp.where(f, mirrored, x)
-
-    def image(x):
-        return reflect(x, x[..., ::-1, :])
-
-    def move(a, sign=MIRROR_ACTION):
-        return reflect(a, a * sign)
-
-    out = batch._replace(**{n: image(x) for n, x in batch.fields_of(data.IMAGE_FIELDS).items()},
-                         **{n: move(x) for n, x in batch.fields_of(data.ACTION_FIELDS).items()})
-    return out, (None if rel is None else move(rel, MIRROR_REL))
-
-
-def shift_batch(key, batch, shift: int):
-    """``train.shift`` (beyond the paper; the random-shift augmentation of DrQ, Kostrikov
-    et al. 2021): each window of ``batch`` is translated by (dy, dx), each uniform in
-    [-shift, shift] and drawn from ``key``, the same for all its images (..., S, S, C),
-    the edge pixels repeated into the gap. Actions and labels stay: against 5,000
-    recorded frames the model then sees the targets and walls at more places in the
-    view. Target masks (a fourth channel) move with their image."""
-    off = jax.random.randint(key, (batch.action.shape[0], 2), 0, 2 * shift + 1)
-
-    def move(x):
-        lead = x.ndim - 3  # the batch axis and a window axis, if any
-        padded = jnp.pad(x, [(0, 0)] * lead + [(shift, shift), (shift, shift), (0, 0)], mode="edge")
-        cut = lambda xi, o: jax.lax.dynamic_slice(xi, (0,) * (lead - 1) + (o[0], o[1], 0), x.shape[1:])
-        return jax.vmap(cut)(padded, off)
-
-    return batch._replace(**{n: move(x) for n, x in batch.fields_of(data.IMAGE_FIELDS).items()})
-
-
 def make_optimizer(tc: TrainConfig, steps_per_epoch: int):
     """Adam with lr x lr_decay every lr_decay_every epochs (Appendix A), after clipping
     the gradient's global norm to ``clip_norm`` when that is > 0."""
@@ -392,35 +124,20 @@ def make_optimizer(tc: TrainConfig, steps_per_epoch: int):
     return (optax.chain(optax.clip_by_global_norm(tc.clip_norm), adam) if tc.clip_norm > 0 else adam), schedule
 
 
-def state_terms(tc: TrainConfig, named: dict):
-    """The loss of the transition-only epochs: of the named terms of :func:`joint_loss`
-    only those that compare f's predictions with the encoder's states, each with its
-    weight, lambda (state + rollout_state) + compose + still, without the decoded image
-    and the heads' terms."""
-    return (tc.future_weight * (named["state"] + named.get("rollout_state", 0.0))
-            + tc.compose_weight * named.get("compose", 0.0) + tc.still_weight * named.get("still", 0.0))
-
-
-def transition_only(params, trained):
-    """``params`` with every subtree but ``"transition"`` from ``trained`` without
-    gradient: the loss then reaches the transition alone (``train.transition_epochs``)."""
-    return {k: v if k == "transition" else jax.lax.stop_gradient(trained[k]) for k, v in params.items()}
-
-
 def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
     """Jitted (train_step, eval_step). ``train_step(..., frozen=True)`` updates the
     transition's parameters only (the others get neither gradient nor Adam's update)."""
 
     def train_step(params, opt_state, key, batch, pos_weight, target, member_w=None, rel=None, frozen=False):
         if tc.mirror:
-            batch, rel = mirror_batch(jax.random.fold_in(key, 1), batch, rel)
+            batch, rel = augment.mirror_batch(jax.random.fold_in(key, 1), batch, rel)
         if tc.shift:
-            batch = shift_batch(jax.random.fold_in(key, 2), batch, tc.shift)
+            batch = augment.shift_batch(jax.random.fold_in(key, 2), batch, tc.shift)
 
         def loss(p):
-            total, named = joint_loss(model, tc, transition_only(p, params) if frozen else p, key, batch,
+            total, named = losses.joint_loss(model, tc, losses.transition_only(p, params) if frozen else p, key, batch,
                                       pos_weight, target, member_w, rel)
-            return (state_terms(tc, named) if frozen else total), named
+            return (losses.state_terms(tc, named) if frozen else total), named
 
         (_, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params)
         updates, opt_state = optimizer.update(grads, opt_state, params)
@@ -430,7 +147,7 @@ def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
         return optax.apply_updates(params, updates), opt_state, metrics
 
     def eval_step(params, key, batch, pos_weight, target, rel=None):
-        return joint_loss(model, tc, params, key, batch, pos_weight, target, rel=rel)[1]
+        return losses.joint_loss(model, tc, params, key, batch, pos_weight, target, rel=rel)[1]
 
     return jax.jit(train_step, static_argnames="frozen"), jax.jit(eval_step)
 
@@ -589,53 +306,31 @@ def _mean(ms):
     return {k: float(np.mean([m[k] for m in ms])) for k in ms[0]} if ms else {}
 
 
+def check_needs(cfg: DreamConfig, rec: data.Recording | None = None) -> None:
+    """``losses.check_needs`` as a TrainingError: the field of the first active term
+    whose need the config (or, given, the recording) does not meet."""
+    try:
+        losses.check_needs(cfg, rec)
+    except ValueError as e:
+        raise TrainingError(str(e)) from None
+
+
 def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     """Fill data-dependent fields (image size, target count) and check the recording fits."""
     size = rec.image_size
     if cfg.train.rollout_steps < 1:
         raise TrainingError(f"train.rollout_steps must be >= 1, got {cfg.train.rollout_steps}")
-    if cfg.train.clip_norm < 0:
-        raise TrainingError(f"train.clip_norm must be >= 0 (0: no clipping), got {cfg.train.clip_norm}")
-    if cfg.train.target_weight < 0:
-        raise TrainingError(f"train.target_weight must be >= 0, got {cfg.train.target_weight}")
-    vae_loss = cfg.model.has_decoder and cfg.model.variant != "e2c"  # Eq. 4 with a decoder (not E2C's bound)
-    if cfg.train.target_weight and not vae_loss:
-        raise TrainingError(f"train.target_weight weighs reconstructions; model.variant={cfg.model.variant} "
-                            f"has none it applies to")
-    for field in ("future_trains_decoder", "future_trains_encoder"):
-        if not getattr(cfg.train, field) and not vae_loss:
-            raise TrainingError(f"train.{field}=false keeps a part of the VAE out of the transition's terms; "
-                                f"model.variant={cfg.model.variant} trains its state otherwise")
-    if cfg.train.still_weight < 0 or (cfg.train.still_weight and cfg.model.variant == "e2c"):
-        raise TrainingError(f"train.still_weight must be >= 0 and is not implemented for the e2c variant (its "
-                            f"loss is E2C's bound); got {cfg.train.still_weight} with {cfg.model.variant!r}")
-    if cfg.train.compose_weight < 0 or (cfg.train.compose_weight and (
-            cfg.train.rollout_steps < 2 or cfg.model.action_input != "pose" or cfg.model.variant == "e2c")):
-        raise TrainingError(f"train.compose_weight must be >= 0 and needs train.rollout_steps >= 2, "
-                            f"model.action_input=pose and a variant other than e2c; got {cfg.train.compose_weight} "
-                            f"with {cfg.train.rollout_steps}, {cfg.model.action_input!r}, {cfg.model.variant!r}")
-    if not 0 <= cfg.train.shift < size[0] // 2 or (cfg.train.shift and cfg.train.target_pos_weight):
-        raise TrainingError(f"train.shift must be in [0, {size[0] // 2}) pixels for {size[0]}x{size[0]} frames "
-                            f"and leaves P's target positions where they were, so it cannot go with "
-                            f"train.target_pos_weight > 0; got {cfg.train.shift} with {cfg.train.target_pos_weight}")
-    if cfg.train.target_pos_weight < 0:
-        raise TrainingError(f"train.target_pos_weight must be >= 0, got {cfg.train.target_pos_weight}")
-    if cfg.train.target_view_weight < 0 or (cfg.train.target_view_weight and not cfg.train.target_pos_weight):
-        raise TrainingError(f"train.target_view_weight must be >= 0 and needs train.target_pos_weight > 0 (P), got "
-                            f"{cfg.train.target_view_weight} with {cfg.train.target_pos_weight}")
+    for field in ("clip_norm", "target_weight", "still_weight", "compose_weight", "target_pos_weight",
+                  "target_view_weight"):
+        if getattr(cfg.train, field) < 0:
+            raise TrainingError(f"train.{field} must be >= 0, got {getattr(cfg.train, field)}")
+    if not 0 <= cfg.train.shift < size[0] // 2:
+        raise TrainingError(f"train.shift must be in [0, {size[0] // 2}) pixels for {size[0]}x{size[0]} frames, "
+                            f"got {cfg.train.shift}")
+    check_needs(cfg, rec)
     if cfg.train.target_pos_weight:
-        if cfg.model.variant in ("tsd", "e2c"):
-            raise TrainingError(f"train.target_pos_weight is not implemented for model.variant={cfg.model.variant}")
-        if rec.poses is None or not np.isfinite(rec.target_xy).all():
-            raise TrainingError(f"{rec.root}: train.target_pos_weight needs every frame's pose and target position "
-                                f"(fields 'poses' and 'target_xy'); this recording lacks some")
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, target_head=True,
                                                                  target_view=cfg.train.target_view_weight > 0))
-    if cfg.train.bootstrap and (cfg.model.ensemble < 2 or cfg.model.variant == "tsd"):
-        raise TrainingError(f"train.bootstrap resamples the data per transition member: it needs model.ensemble "
-                            f">= 2 (got {cfg.model.ensemble}) and a variant other than tsd (got {cfg.model.variant})")
-    if cfg.train.rollout_steps > 1 and cfg.model.variant == "e2c":
-        raise TrainingError("train.rollout_steps > 1 is not implemented for the e2c variant (its loss is E2C's bound)")
     if size[0] != size[1]:
         raise TrainingError(f"{rec.root}: images are {size[1]}x{size[0]}; the model needs square frames")
     model = cfg.model
@@ -689,6 +384,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
     if os.path.exists(state_path) and not resume:
         raise TrainingError(f"{run} already holds a run; pass --resume to continue it, or choose another --out")
     rec = model_inputs(data.load(cfg.data), cfg.model)
+    check_needs(cfg, rec)
     if cfg.train.target_weight:
         rec = with_target_mask(rec)
     train_rec, val_rec = rec.split(cfg.train.val_fraction, seed=cfg.seed)
