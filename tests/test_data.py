@@ -88,6 +88,26 @@ def test_truncated_npz_names_the_file(rec_copy):
         data.load(rec_copy)
 
 
+def test_corrupt_npz_names_the_file_and_stage_commands_exit_cleanly(rec_copy, tmp_path, capsys):
+    """Bytes changed inside an episode's compressed images (the zip directory intact)."""
+    from dreamjax.__main__ import main
+
+    path = data.episode_path(rec_copy, 1)
+    raw = bytearray(open(path, "rb").read())
+    start = raw.index(b"images.npy") + 200  # inside the images member's deflate stream
+    raw[start : start + 64] = bytes(64)
+    open(path, "wb").write(bytes(raw))
+    before = open(path, "rb").read()
+    with pytest.raises(data.RecordingError, match=r"episode_00001\.npz: field 'images' unreadable"):
+        data.load(rec_copy)
+    for argv in (["show", rec_copy, "--out", str(tmp_path / "x.png")],
+                 ["train-model", "--recipe", "paper", "--data", rec_copy, "--out", str(tmp_path / "run")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "error:" in err and "episode_00001.npz" in err and "Traceback" not in err
+    assert open(path, "rb").read() == before and not os.path.exists(tmp_path / "run")
+
+
 @pytest.mark.parametrize("field, value, message", [
     ("images", np.zeros((7, 16, 16, 3), np.uint8), r"'images' has shape \(7, 16, 16, 3\), expected \(\*, 32, 32, 3\)"),
     ("images", np.zeros((7, 32, 32, 3), np.float32), "'images' has dtype float32, expected uint8"),
@@ -136,8 +156,24 @@ def test_atomic_write_leaves_no_partial_file(tmp_path):
         raise Boom
 
     with pytest.raises(Boom):
-        data._atomic(target, write)
+        data.atomic_write(target, write)
     assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_atomic_writes_follow_the_umask(tmp_path, umask):
+    old = os.umask(umask)
+    try:
+        data.write_json(str(tmp_path / "a.json"), {"x": 1})
+        data.atomic_write(str(tmp_path / "b.npz"), lambda f: f.write(b"1"))
+        with open(tmp_path / "plain", "w"):
+            pass
+    finally:
+        os.umask(old)
+    plain = os.stat(tmp_path / "plain").st_mode & 0o777
+    assert plain == 0o666 & ~umask
+    for name in ("a.json", "b.npz"):
+        assert os.stat(tmp_path / name).st_mode & 0o777 == plain
 
 
 def test_grouped_batches_hold_every_target_equally(tiny_recording):

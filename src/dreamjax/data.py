@@ -20,8 +20,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import tempfile
 import zipfile
+import zlib
 from typing import NamedTuple
 
 import numpy as np
@@ -41,13 +43,43 @@ def episode_path(root: str, index: int) -> str:
     return os.path.join(root, f"episode_{index:05d}.npz")
 
 
+# Every way reading an npz can fail: not a zip, a damaged member (zlib), a truncated file.
+NPZ_ERRORS = (zipfile.BadZipFile, zlib.error, ValueError, OSError, EOFError)
+
+
+def natural_order(names) -> list:
+    """File names in natural order: digit runs compare as numbers, so frame_2 comes before
+    frame_10 (plain sorting puts frame_10 first)."""
+    def key(name: str):
+        return [(0, int(t), "") if t.isdigit() else (1, 0, t.lower()) for t in re.split(r"(\d+)", name) if t]
+
+    return sorted(names, key=key)
+
+
+def check_image_size(size, what: str = "image_size") -> int:
+    """A frame side the model can halve down to its state grid: a power of two, 16-1024."""
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not 16 <= size <= 1024 \
+            or size & (size - 1):
+        raise ValueError(f"{what} must be a power of two from 16 to 1024 (32, 64, 128, ...), got {size}")
+    return int(size)
+
+
 # -- atomic writes ------------------------------------------------------------------
-def _atomic(path: str, write) -> None:
-    """Call ``write(file)`` on a temp file beside ``path``, then rename it into place."""
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def atomic_write(path: str, write) -> None:
+    """Call ``write(file)`` on a temp file beside ``path``, then rename it into place,
+    with the mode an ordinary new file gets (0666 less the umask; a temp file's own
+    mode is 0600)."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path), suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
@@ -60,12 +92,12 @@ def _atomic(path: str, write) -> None:
 
 
 def write_json(path: str, obj) -> None:
-    _atomic(path, lambda f: f.write((json.dumps(obj, indent=2) + "\n").encode()))
+    atomic_write(path, lambda f: f.write((json.dumps(obj, indent=2) + "\n").encode()))
 
 
 def write_episode(path: str, episode: dict) -> None:
     """Write one episode's arrays atomically (compressed npz)."""
-    _atomic(path, lambda f: np.savez_compressed(f, **episode))
+    atomic_write(path, lambda f: np.savez_compressed(f, **episode))
 
 
 # -- validation ---------------------------------------------------------------------
@@ -110,7 +142,7 @@ def _field(path, data, name, dtype, shape, required=True):
         return None
     try:
         arr = data[name]
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
+    except NPZ_ERRORS as e:
         raise RecordingError(f"{path}: field '{name}' unreadable (truncated or corrupt file?): {e}") from None
     if arr.dtype != np.dtype(dtype):
         raise RecordingError(f"{path}: field '{name}' has dtype {arr.dtype}, expected {np.dtype(dtype)}")
@@ -130,7 +162,7 @@ def validate_episode(path: str, image_size, n_targets: int | None = None, n_clas
         raise RecordingError(f"{path}: episode file missing")
     try:
         data = np.load(path, allow_pickle=False)
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
+    except NPZ_ERRORS as e:
         raise RecordingError(f"{path}: not a readable npz file (truncated or corrupt?): {e}") from None
     with data:
         images = _field(path, data, "images", np.uint8, (None, h, w, 3))

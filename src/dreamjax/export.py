@@ -10,7 +10,6 @@ written last, so a reader never sees a JSON without its weights.
 from __future__ import annotations
 
 import os
-import tempfile
 
 import jax
 import numpy as np
@@ -64,20 +63,6 @@ def flat_arrays(mparams, actor, reach: float = 0.0) -> dict:
     return out
 
 
-def _atomic_npz(path: str, arrays: dict) -> None:
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".policy-", suffix=".npz", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def export(policy_run: str, out: str, model_run: str | None = None) -> dict:
     """Export the actor of ``policy_run`` with its dreaming model's encoder and goal
     detector to ``out`` (.npz) and the .json beside it; returns the JSON dict."""
@@ -112,6 +97,7 @@ def export(policy_run: str, out: str, model_run: str | None = None) -> dict:
                    "model_config": train.read_json(os.path.join(learned_in, "config.json"))["config"],
                    "learn_config": train.read_json(os.path.join(policy_run, "config.json"))["config"]},
     }
-    _atomic_npz(out, {**arrays, "meta/fingerprint": np.frombuffer(fp.encode(), np.uint8)})
+    stored = {**arrays, "meta/fingerprint": np.frombuffer(fp.encode(), np.uint8)}
+    data.atomic_write(out, lambda f: np.savez(f, **stored))
     data.write_json(robot.json_path(out), meta)
     return meta

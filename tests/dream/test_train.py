@@ -149,7 +149,7 @@ def test_multi_step_terms_follow_the_open_loop_dream(trained, tiny_recording, tm
     train.train(run, tiny_cfg(tiny_recording, "train.epochs=1", "train.rollout_steps=3"), progress=False)
     last = json.load(open(os.path.join(run, "metrics.json")))["epochs"][-1]["train"]
     assert np.isfinite(last["rollout_state"]) and np.isfinite(last["rollout_goal"])
-    with pytest.raises(train.TrainingError, match="rollout_steps must be >= 1"):
+    with pytest.raises(ValueError, match="train.rollout_steps must be >= 1"):
         train.train(str(tmp_path / "k0"), tiny_cfg(tiny_recording, "train.rollout_steps=0"), progress=False)
 
 
@@ -230,7 +230,7 @@ def test_clip_norm_clips_the_gradient_before_adam(tiny_recording):
     for got, want in zip(updates(clipped), by_hand):
         jax.tree_util.tree_map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-8), got, want)
     assert not np.allclose(updates(plain)[1]["w"], by_hand[1]["w"])  # the clip changed the second step
-    with pytest.raises(train.TrainingError, match="train.clip_norm"):
+    with pytest.raises(ValueError, match="train.clip_norm must be >= 0"):
         train.train("unused", tiny_cfg(tiny_recording, "train.clip_norm=-1"), progress=False)
 
 
@@ -365,7 +365,7 @@ def test_target_weight_needs_masks_and_a_decoder(tiny_recording, seg_recording, 
     with pytest.raises(train.TrainingError, match="train.target_weight=5 needs a model with a decoder.*; got model.variant=standard_reward"):
         train.train(str(tmp_path / "b"), tiny_cfg(seg_recording, "train.target_weight=5",
                                                   "model.variant=standard_reward"), progress=False)
-    with pytest.raises(train.TrainingError, match="must be >= 0"):
+    with pytest.raises(ValueError, match="train.target_weight must be >= 0"):
         train.train(str(tmp_path / "c"), tiny_cfg(seg_recording, "train.target_weight=-1"), progress=False)
     assert not os.path.exists(tmp_path / "a" / "state.json")
 
@@ -465,7 +465,7 @@ def test_target_view_head_learns_whether_the_target_is_in_view(tiny_recording, h
     plain = losses.joint_loss(model, no_view, params, make_key(1), batch, 1.0, rel=rel)[1]
     np.testing.assert_allclose(named["loss"] - plain["loss"], 5 * named["target_view"], rtol=1e-4)
     for bad in ("train.target_view_weight=-1", "train.target_pos_weight=0"):
-        with pytest.raises(train.TrainingError, match="target_view_weight( must be >= 0|=1 needs the target head)"):
+        with pytest.raises((ValueError, train.TrainingError), match="target_view_weight( must be >= 0|=1 needs the target head)"):
             train.prepare(tiny_cfg(tiny_recording, "train.target_view_weight=1", bad), rec)
 
 
@@ -481,7 +481,7 @@ def test_target_pos_weight_needs_poses_and_a_plain_variant(tiny_recording):
     for bad in ("model.variant=tsd", "model.variant=e2c"):
         with pytest.raises(train.TrainingError, match="train.target_pos_weight=1 needs a variant other than"):
             train.prepare(tiny_cfg(tiny_recording, "train.target_pos_weight=1", bad), rec)
-    with pytest.raises(train.TrainingError, match="target_pos_weight must be >= 0"):
+    with pytest.raises(ValueError, match="target_pos_weight must be >= 0"):
         train.prepare(tiny_cfg(tiny_recording, "train.target_pos_weight=-1"), rec)
     assert not train.prepare(tiny_cfg(tiny_recording), rec).model.target_head
 
@@ -596,7 +596,7 @@ def test_still_weight_trains_the_transition_to_hold_the_state_under_no_motion(tr
     norm = lambda tree: float(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(tree)))
     assert norm(grads["transition"]) > 0 and norm(grads["encoder"]) == 0
 
-    with pytest.raises(train.TrainingError, match="still_weight"):
+    with pytest.raises(ValueError, match="train.still_weight must be >= 0"):
         train.prepare(tiny_cfg(tiny_recording, "train.still_weight=-1"), rec)
 
 
@@ -622,7 +622,8 @@ def test_compose_weight_trains_two_recorded_steps_taken_as_one(trained, tiny_rec
     assert not np.allclose(two, model.step(params, model.step(params, s, a_t), a_more[:, 0]))  # a term to learn
 
     for bad in ("train.compose_weight=-1", "train.rollout_steps=1", "model.action_input=action"):
-        with pytest.raises(train.TrainingError, match="compose_weight( must be >= 0|=1 needs (multi-step windows|model.action_input=pose))"):
+        with pytest.raises((ValueError, train.TrainingError),
+                           match="compose_weight( must be >= 0|=1 needs (multi-step windows|model.action_input=pose))"):
             train.prepare(tiny_cfg(tiny_recording, "train.compose_weight=1", "train.rollout_steps=2",
                                    "model.action_input=pose", bad), rec)
 

@@ -245,6 +245,42 @@ def test_csv_dry_run_on_the_sample_recording(exported, tmp_path, capsys):
     assert "not found" in capsys.readouterr().err
 
 
+def test_a_failed_dry_run_keeps_the_earlier_csv(exported, tmp_path, capsys):
+    import cv2
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in (1, 2, 10):
+        cv2.imwrite(str(frames / f"f_{i}.png"), np.full((24, 24, 3), 20 * i, np.uint8))
+    out = tmp_path / "actions.csv"
+    assert robot_main(["--weights", exported[1], "--frames", str(frames), "--out", str(out)]) == 0
+    assert [r["frame"] for r in csv.DictReader(open(out))] == ["f_1.png", "f_2.png", "f_10.png"]  # natural order
+    before = out.read_bytes()
+    (frames / "f_3.png").write_bytes(b"not an image")
+    assert robot_main(["--weights", exported[1], "--frames", str(frames), "--out", str(out)]) == 2
+    assert "f_3.png: could not decode the image" in capsys.readouterr().err
+    assert out.read_bytes() == before and sorted(os.listdir(tmp_path)) == ["actions.csv", "frames"]
+    assert os.stat(out).st_mode & 0o777 == 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def test_an_input_size_that_does_not_fit_the_arrays_names_the_field(exported, tmp_path):
+    p = copy_export(exported[1], tmp_path / "size")
+    meta = json.load(open(p[:-4] + ".json"))
+    for size, message in ((4, "input.size = 4 does not fit the arrays"), (0, "input.size must be a whole number"),
+                          ("64", "input.size must be a whole number")):
+        meta["input"]["size"] = size
+        json.dump(meta, open(p[:-4] + ".json", "w"))
+        with pytest.raises(PolicyFileError, match=message) as e:
+            Policy.load(p)
+        assert p[:-4] + ".json" in str(e.value)
+
+
 def test_bench_runs_single_threaded(exported):
     out = subprocess.run([sys.executable, "-m", "dreamjax.robot", "--weights", exported[1], "--bench",
                           "--bench-frames", "50"], capture_output=True, text=True, cwd=REPO)

@@ -93,6 +93,20 @@ class TrainConfig:
     compose_weight: float = 0.0  # w > 0: f(s_t, a_t then a_t+1) = Enc(I_t+2), pose input (beyond the paper)
     transition_epochs: int = 0  # n > 0: n more epochs after ``epochs`` fitting f alone to the states (beyond)
 
+    def __post_init__(self):
+        for name, low in (("epochs", 1), ("batch", 1), ("lr_decay_every", 1), ("transition_epochs", 0),
+                          ("rollout_steps", 1), ("shift", 0)):
+            if getattr(self, name) < low:
+                raise ValueError(f"train.{name} must be >= {low}, got {getattr(self, name)}")
+        if not self.lr > 0 or not 0 < self.lr_decay <= 1:
+            raise ValueError(f"train.lr must be > 0 and train.lr_decay in (0, 1], got {self.lr} and {self.lr_decay}")
+        if not 0 <= self.val_fraction < 1:
+            raise ValueError(f"train.val_fraction must be in [0, 1), got {self.val_fraction}")
+        for name in ("future_weight", "kl_weight", "goal_pos_weight", "goal_weight", "target_weight", "clip_norm",
+                     "target_pos_weight", "target_view_weight", "still_weight", "compose_weight"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"train.{name} must be >= 0, got {getattr(self, name)}")
+
 
 @dataclasses.dataclass(frozen=True)
 class DreamConfig:
@@ -318,12 +332,6 @@ def check_needs(cfg: DreamConfig, rec: data.Recording | None = None) -> None:
 def prepare(cfg: DreamConfig, rec: data.Recording) -> DreamConfig:
     """Fill data-dependent fields (image size, target count) and check the recording fits."""
     size = rec.image_size
-    if cfg.train.rollout_steps < 1:
-        raise TrainingError(f"train.rollout_steps must be >= 1, got {cfg.train.rollout_steps}")
-    for field in ("clip_norm", "target_weight", "still_weight", "compose_weight", "target_pos_weight",
-                  "target_view_weight"):
-        if getattr(cfg.train, field) < 0:
-            raise TrainingError(f"train.{field} must be >= 0, got {getattr(cfg.train, field)}")
     if not 0 <= cfg.train.shift < size[0] // 2:
         raise TrainingError(f"train.shift must be in [0, {size[0] // 2}) pixels for {size[0]}x{size[0]} frames, "
                             f"got {cfg.train.shift}")

@@ -14,11 +14,11 @@ the model's grid and is the state, frozen while the transition and goal detector
 from __future__ import annotations
 
 import os
-import zipfile
 
 import jax
 import numpy as np
 
+from dreamjax import data
 from dreamjax.errors import StageError
 from dreamjax.model.layers import conv2d
 
@@ -32,7 +32,7 @@ def load_features(path: str):
     try:
         with np.load(path, allow_pickle=False) as f:
             arrays = {k: f[k] for k in f.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
+    except data.NPZ_ERRORS as e:
         raise StageError(f"{path}: not a readable npz file: {e}") from None
     params, strides, cin, i = {}, [], 3, 0
     while f"conv_{i}/kernel" in arrays:

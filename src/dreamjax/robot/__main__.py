@@ -17,6 +17,7 @@ import csv
 import os
 import subprocess
 import sys
+import tempfile
 import time
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
@@ -24,13 +25,15 @@ IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 
 def frames_from(args):
-    """Yield (name, BGR frame) from --frames, --video or --camera."""
+    """Yield (name, BGR frame) from --frames (in natural name order), --video or --camera."""
     import cv2
+
+    from dreamjax.data import natural_order
 
     if args.frames:
         if not os.path.isdir(args.frames):
             raise FileNotFoundError(f"--frames: folder not found: {args.frames}")
-        names = sorted(n for n in os.listdir(args.frames) if n.lower().endswith(IMAGE_EXTENSIONS))
+        names = natural_order(n for n in os.listdir(args.frames) if n.lower().endswith(IMAGE_EXTENSIONS))
         if not names:
             raise FileNotFoundError(f"--frames: no image files in {args.frames}")
         for n in names:
@@ -57,25 +60,41 @@ def frames_from(args):
 
 
 def dry_run(policy, args) -> int:
-    out = open(args.out, "w", newline="") if args.out else sys.stdout
+    """One CSV row per frame, to standard output or to ``--out``, which is written beside
+    itself and renamed into place at the end: a run that fails part-way leaves an
+    earlier file of that name as it was."""
     rng = None
     if args.sample:
         import numpy as np
 
         rng = np.random.default_rng(args.seed)
+    if args.out:
+        folder = os.path.dirname(os.path.abspath(args.out))
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(args.out), suffix=".partial")
+        mask = os.umask(0)
+        os.umask(mask)
+        os.fchmod(fd, 0o666 & ~mask)
+        out = os.fdopen(fd, "w", newline="")
+    else:
+        out, tmp = sys.stdout, None
+    n = 0
     try:
         w = csv.writer(out)
         w.writerow(["frame", "d_alpha_deg", "d_v_cm", "d_omega_deg", "goal_prob", "goal"])
-        n = 0
         for name, img in frames_from(args):
             a, g = policy.act(img, rgb=False, sample=args.sample, rng=rng)
             w.writerow([name, f"{a[0]:.4f}", f"{a[1]:.4f}", f"{a[2]:.4f}", f"{g:.4f}", int(g > policy.goal_threshold)])
             n += 1
             if args.max_frames and n >= args.max_frames:
                 break
-    finally:
-        if args.out:
+        if tmp:
             out.close()
+            os.replace(tmp, args.out)
+    except BaseException:
+        if tmp:
+            out.close()
+            os.unlink(tmp)
+        raise
     if args.out:
         print(f"wrote {n} rows to {args.out}", file=sys.stderr)
     return n

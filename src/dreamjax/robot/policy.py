@@ -22,6 +22,7 @@ import hashlib
 import json
 import os
 import zipfile
+import zlib
 
 import numpy as np
 
@@ -132,7 +133,7 @@ class Policy:
         try:
             with np.load(path, allow_pickle=False) as z:
                 arrays = {name: z[name] for name in z.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as e:
             raise PolicyFileError(f"{path}: corrupt or truncated weights file ({type(e).__name__}: {e})") from None
         stored = arrays.pop("meta/fingerprint", None)
         if stored is None or bytes(stored).decode(errors="replace") != meta["fingerprint"]:
@@ -153,7 +154,16 @@ class Policy:
                 raise PolicyFileError(f"{path}: array {name} has dtype {a.dtype}, expected float32")
             if not np.isfinite(a).all():
                 raise PolicyFileError(f"{path}: array {name} holds NaN or inf")
-        return cls(meta, arrays, path, dtype)
+        size = meta["input"].get("size") if isinstance(meta["input"], dict) else None
+        if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+            raise PolicyFileError(f"{jpath}: input.size must be a whole number of pixels >= 1, got {size!r}")
+        policy = cls(meta, arrays, path, dtype)
+        try:  # the frame size has to lead the encoder's layers to the arrays' shapes
+            policy.forward(np.zeros((1, size, size, 3), dtype))
+        except ValueError as e:
+            raise PolicyFileError(f"{jpath}: input.size = {size} does not fit the arrays of {path} ({e}); "
+                                  f"export the policy again") from None
+        return policy
 
     # -- frames ------------------------------------------------------------------------
     def prepare(self, frame, rgb: bool = False) -> np.ndarray:

@@ -64,6 +64,7 @@ class CollectConfig:
     def __post_init__(self):
         if self.episodes < 1 or self.steps < 1:
             raise ValueError(f"episodes and steps must be >= 1, got {self.episodes} and {self.steps}")
+        data.check_image_size(self.image_size, "--image-size")
         if not 0.0 <= self.smooth < 1.0:
             raise ValueError(f"smooth must be in [0, 1), got {self.smooth}")
         if not 0.0 <= self.straight_fraction < 1.0:

@@ -62,10 +62,11 @@ def read_video(path: str, size: int) -> np.ndarray:
 
 
 def read_frames(folder: str, size: int) -> np.ndarray:
-    """Images of a folder, sorted by file name, as uint8 (N, size, size, 3) RGB."""
+    """Images of a folder in natural name order (frame_2 before frame_10,
+    ``data.natural_order``), as uint8 (N, size, size, 3) RGB."""
     if not os.path.isdir(folder):
         raise data.RecordingError(f"{folder}: frames folder not found")
-    names = sorted(n for n in os.listdir(folder) if n.lower().endswith(IMAGE_EXTENSIONS))
+    names = data.natural_order(n for n in os.listdir(folder) if n.lower().endswith(IMAGE_EXTENSIONS))
     if not names:
         raise data.RecordingError(f"{folder}: no image files ({', '.join(IMAGE_EXTENSIONS)}) found")
     return np.stack([_to_rgb(cv2.imread(os.path.join(folder, n), cv2.IMREAD_COLOR), size,
@@ -108,6 +109,7 @@ def import_recording(out: str, actions_csv: str, video: str | None = None, frame
 
     With ``append`` the episode is added to an existing imported recording.
     """
+    data.check_image_size(image_size, "--image-size")
     if (video is None) == (frames is None):
         raise ValueError("give exactly one of video= or frames=")
     source = video if video is not None else frames

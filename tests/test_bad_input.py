@@ -1,0 +1,82 @@
+"""Bad requests and inputs, a row each: the exit code, a message naming the field or
+file, and no earlier output changed or new output left behind."""
+
+import json
+import os
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from dreamjax import data
+from dreamjax.__main__ import main
+
+SAMPLE = os.path.join(os.path.dirname(__file__), "..", "data", "sample_robot")
+
+
+@pytest.fixture(scope="module")
+def policy(tiny_run, eval_recording, tmp_path_factory):
+    """A constant-forward policy run on the tiny model, with one offline result."""
+    out = str(tmp_path_factory.mktemp("bad") / "constant")
+    assert main(["learn", "--model", tiny_run, "--algo", "constant", "--out", out, "--quiet"]) == 0
+    assert main(["evaluate", "--policy", out, "--trials", "2", "--data", eval_recording, "--quiet"]) == 0
+    return out
+
+
+def snapshot(root: str) -> dict:
+    """{path: bytes} of every file under ``root`` (empty when it does not exist)."""
+    out = {}
+    for folder, _, files in os.walk(root):
+        for f in files:
+            out[os.path.join(folder, f)] = open(os.path.join(folder, f), "rb").read()
+    return out
+
+
+CASES = {
+    "train-model with no epochs": (lambda t, p, r: ["train-model", "--recipe", "paper", "--data", r, "--out",
+                                                    f"{t}/run", "--set", "train.epochs=0"], "train.epochs must be >= 1"),
+    "train-model with negative epochs": (lambda t, p, r: ["train-model", "--data", r, "--out", f"{t}/run", "--set",
+                                                          "train.epochs=-1"], "train.epochs must be >= 1"),
+    "train-model with a negative weight": (lambda t, p, r: ["train-model", "--data", r, "--out", f"{t}/run", "--set",
+                                                            "train.still_weight=-1"], "train.still_weight must be >= 0"),
+    "train-model with a need unmet": (lambda t, p, r: ["train-model", "--data", r, "--out", f"{t}/run", "--set",
+                                                       "train.rollout_steps=1"],
+                                      "train.compose_weight=0.5 needs multi-step windows"),
+    "collect at an odd image size": (lambda t, p, r: ["collect", "--out", f"{t}/rec", "--image-size", "65",
+                                                      "--quiet"], "--image-size must be a power of two"),
+    "import at image size 0": (lambda t, p, r: ["import-recording", "--frames", f"{SAMPLE}/frames", "--actions",
+                                                f"{SAMPLE}/actions.csv", "--out", f"{t}/imp", "--image-size", "0"],
+                               "--image-size must be a power of two"),
+    "evaluate with no trials": (lambda t, p, r: ["evaluate", "--policy", p, "--trials", "0"], "--trials must be >= 1"),
+    "evaluate with negative trials": (lambda t, p, r: ["evaluate", "--policy", p, "--mode", "online", "--trials", "-3"],
+                                      "--trials must be >= 1"),
+    "learn with the recipe set as a field": (lambda t, p, r: ["learn", "--model", p, "--out", f"{t}/x", "--set",
+                                                              "recipe=approach"], "chosen with --recipe"),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_bad_requests_exit_2_name_the_field_and_change_nothing(name, policy, tiny_recording, tmp_path, capsys):
+    argv, message = CASES[name]
+    before = snapshot(policy), snapshot(tiny_recording)
+    assert main(argv(str(tmp_path), policy, tiny_recording)) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert (snapshot(policy), snapshot(tiny_recording)) == before
+    assert os.listdir(tmp_path) == []  # no run folder, recording or import left behind
+
+
+def test_frames_import_in_natural_order(tmp_path, capsys):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(12):  # frame i is a flat grey of level 20 i
+        cv2.imwrite(str(frames / f"frame_{i}.png"), np.full((40, 40, 3), 20 * i, np.uint8))
+    actions = tmp_path / "actions.csv"
+    actions.write_text("d_alpha_deg,d_v_cm,d_omega_deg\n" + "0,10,0\n" * 11)
+    out = str(tmp_path / "imp")
+    assert main(["import-recording", "--frames", str(frames), "--actions", str(actions), "--out", out,
+                 "--image-size", "32"]) == 0
+    images = np.load(data.episode_path(out, 0))["images"]
+    assert [int(im.mean().round()) for im in images] == [20 * i for i in range(12)]
+    assert data.natural_order(["f10", "f2", "f1"]) == ["f1", "f2", "f10"]
