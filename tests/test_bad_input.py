@@ -1,9 +1,7 @@
 """Bad requests and inputs, a row each: the exit code, a message naming the field or
 file, and no earlier output changed or new output left behind."""
 
-import json
 import os
-import shutil
 
 import cv2
 import numpy as np
