@@ -1,7 +1,9 @@
 """Bad requests and inputs, a row each: the exit code, a message naming the field or
 file, and no earlier output changed or new output left behind."""
 
+import json
 import os
+import shutil
 
 import cv2
 import numpy as np
@@ -78,3 +80,57 @@ def test_frames_import_in_natural_order(tmp_path, capsys):
     images = np.load(data.episode_path(out, 0))["images"]
     assert [int(im.mean().round()) for im in images] == [20 * i for i in range(12)]
     assert data.natural_order(["f10", "f2", "f1"]) == ["f1", "f2", "f10"]
+
+
+def test_a_policy_is_bound_to_its_model_by_content(tiny_run, tiny_recording, eval_recording, tmp_path, capsys):
+    from dreamjax.dream import train
+    from tests.conftest import tiny_train_cfg
+
+    root = tmp_path / "runs"
+    root.mkdir()
+    model, pol = str(root / "m"), str(root / "p")
+    shutil.copytree(tiny_run, model)
+    assert main(["learn", "--model", model, "--algo", "reinforce", "--out", pol, "--quiet", "--set",
+                 "rl.iterations=1", "rl.batch=4", "rl.chunk=1", "hidden=4"]) == 0
+    evaluate = ["--trials", "2", "--data", eval_recording, "--quiet"]
+    moved = tmp_path / "elsewhere"
+    shutil.move(str(root), str(moved))  # the policy and its model moved together
+    assert main(["evaluate", "--policy", f"{moved}/p", *evaluate]) == 0
+    assert main(["export", "--policy", f"{moved}/p", "--out", str(tmp_path / "a.npz")]) == 0
+    copy = str(tmp_path / "copy")
+    shutil.copytree(f"{moved}/m", copy)  # a byte-identical copy, named with --model
+    shutil.rmtree(f"{moved}/m")
+    capsys.readouterr()
+    assert main(["evaluate", "--policy", f"{moved}/p", *evaluate]) == 2
+    assert "name it with --model" in capsys.readouterr().err
+    assert main(["evaluate", "--policy", f"{moved}/p", "--model", copy, *evaluate]) == 0
+    train.train(f"{moved}/m", tiny_train_cfg(tiny_recording, "train.epochs=1", "seed=1"), progress=False)
+    before = snapshot(f"{moved}/p")
+    for argv in (["evaluate", "--policy", f"{moved}/p", *evaluate],
+                 ["export", "--policy", f"{moved}/p", "--out", str(tmp_path / "b.npz")],
+                 ["export", "--policy", f"{moved}/p", "--model", f"{moved}/m", "--out", str(tmp_path / "b.npz")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "is not the model" in err and "digest is" in err and "policy's model had" in err
+    assert snapshot(f"{moved}/p") == before and not os.path.exists(tmp_path / "b.npz")
+    assert main(["export", "--policy", f"{moved}/p", "--model", copy, "--out", str(tmp_path / "c.npz")]) == 0
+
+
+@pytest.mark.parametrize("damage", ["truncate", "zero"])
+def test_a_damaged_checkpoint_is_named_as_damaged(tiny_run, tmp_path, capsys, damage):
+    run = str(tmp_path / "m")
+    shutil.copytree(tiny_run, run)
+    state = json.load(open(os.path.join(run, "state.json")))
+    folder = os.path.join(run, state["checkpoint"], "params")
+    files = [os.path.join(r, f) for r, _, fs in os.walk(folder) for f in fs if os.sep + "d" + os.sep in
+             os.path.join(r, f)]
+    biggest = max(files, key=os.path.getsize)
+    size = os.path.getsize(biggest)
+    with open(biggest, "r+b") as f:
+        if damage == "truncate":
+            f.truncate(size // 3)
+        else:
+            f.write(bytes(size))
+    assert main(["evaluate-model", "--model", run]) == 2
+    err = capsys.readouterr().err
+    assert f"{folder}: the checkpoint is damaged" in err and "Traceback" not in err and len(err) < 800

@@ -265,7 +265,7 @@ def cmd_evaluate(args):
         trials = getattr(recipes.evaluate_config(args.recipe or own or "paper"), f"{args.mode}_trials")
     result = run.evaluate_policy(args.policy, args.mode, trials, args.seed, args.data, args.targets, args.obstacle,
                                  args.export, args.precision, args.dream_replay, args.json, args.plot,
-                                 progress=not args.quiet)
+                                 model=args.model, progress=not args.quiet)
     print(run.format_result(result))
 
 
@@ -450,6 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", required=True, help="learn run folder, e.g. runs/conv-ac")
     p.add_argument("--mode", choices=["offline", "online"], default="offline")
     p.add_argument("--trials", type=int, help="trials (default: the recipe's, 500 offline and 100 online)")
+    p.add_argument("--model", help="its train-model run folder, where it is not where the policy expects it "
+                                   "(checked by content against the one it was learned in)")
     _recipe_argument(p, "default: the policy's")
     p.add_argument("--data", help="offline: recording with poses (default: the model's validation episodes)")
     p.add_argument("--targets", type=_targets, default=None,
@@ -474,7 +476,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Export the encoder (mean path), the actor and the goal detector as float32 "
                                    "numpy arrays for dreamjax.robot.")
     p.add_argument("--policy", required=True, help="learn run folder, e.g. runs/conv-ac")
-    p.add_argument("--model", help="its train-model run folder (checked against the one it was learned in)")
+    p.add_argument("--model", help="its train-model run folder, where it is not where the policy expects it "
+                                   "(checked by content against the one it was learned in)")
     p.add_argument("--out", required=True, help="weights file, e.g. policy.npz (the .json goes beside it)")
     p.set_defaults(func=cmd_export)
 

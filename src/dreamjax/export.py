@@ -68,11 +68,8 @@ def export(policy_run: str, out: str, model_run: str | None = None) -> dict:
     detector to ``out`` (.npz) and the .json beside it; returns the JSON dict."""
     if not out.endswith(".npz"):
         raise ValueError(f"--out must end in .npz, got {out!r}")
-    cfg, model, mparams, _, actor = run.load_policy(policy_run)
-    learned_in = run.model_path(policy_run)
-    if model_run and os.path.abspath(model_run) != os.path.abspath(learned_in):
-        raise StageError(f"{policy_run} was learned in the dream of {learned_in}, not {model_run}: "
-                         f"its actions only make sense on that model's states")
+    learned_in = run.model_path(policy_run, model_run)  # refuses a model other than the one it was learned in
+    cfg, model, mparams, _, actor = run.load_policy(policy_run, learned_in)
     if actor is None:
         raise StageError(f"{policy_run}: the {cfg.algo!r} policy has no network to export")
     mcfg = model.cfg

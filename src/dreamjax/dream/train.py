@@ -43,6 +43,7 @@ and ends with the same parameters as an uninterrupted run.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -196,6 +197,15 @@ def _short(e: Exception) -> str:
     return text if len(text) < 300 else text[:300] + " ..."
 
 
+def _innermost(e: Exception) -> str:
+    """The first line of the deepest cause of ``e``: for a damaged Orbax checkpoint,
+    TensorStore's own word on which array and file it could not read."""
+    while (e.__cause__ or e.__context__) is not None:
+        e = e.__cause__ or e.__context__
+    line = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return line if len(line) < 400 else line[:400] + " ..."
+
+
 def restore_checkpoint(path: str, params_like, opt_state_like=None):
     """Restore ``{"params"[, "opt_state"]}`` shaped like the given trees, with clear
     errors for a missing, corrupt or foreign checkpoint."""
@@ -233,7 +243,8 @@ def restore_checkpoint(path: str, params_like, opt_state_like=None):
         try:
             out[name] = ckpt.restore(os.path.join(os.path.abspath(path), name), abstract)
         except Exception as e:
-            raise TrainingError(f"{path}: could not restore {name} ({_short(e)})") from None
+            raise TrainingError(f"{os.path.join(path, name)}: the checkpoint is damaged (truncated or overwritten "
+                                f"files): {_innermost(e)}") from None
     for leaf in jax.tree_util.tree_leaves(out["params"]):
         if not np.isfinite(np.asarray(leaf)).all():
             raise TrainingError(f"{path}: checkpoint holds NaN or inf parameters")
@@ -255,6 +266,24 @@ def load_run_config(run: str) -> tuple[DreamConfig, dict]:
         return C.from_dict(DreamConfig, read_json(cfg_path)["config"]), read_json(state_path)
     except (ValueError, KeyError, TypeError) as e:
         raise TrainingError(f"{run}: unreadable run files ({e})") from None
+
+
+def model_digest(run: str) -> str:
+    """SHA-256 of the files of a trained run's last good checkpoint (the one state.json
+    names): the same for a byte-identical copy or a moved folder, different for any
+    other training. Policies record it to find and check the model they were learned in."""
+    _, state = load_run_config(run)
+    folder = os.path.join(run, state["checkpoint"])
+    h = hashlib.sha256()
+    for root, dirs, files in os.walk(folder):
+        dirs.sort()
+        for name in sorted(files):
+            path = os.path.join(root, name)
+            h.update(os.path.relpath(path, folder).encode() + b"\0")
+            with open(path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+    return h.hexdigest()
 
 
 def load_run(run: str):

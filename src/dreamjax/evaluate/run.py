@@ -19,15 +19,17 @@ from dreamjax.learn import run
 def evaluate_policy(policy_run: str, mode: str = "offline", trials: int = 500, seed: int = 0,
                     data_root: str | None = None, targets=None, obstacle: bool = False, export: str | None = None,
                     precision: str = "float32", dream_replay: bool = False, json_path: str | None = None,
-                    plot: str | None = None, progress: bool = True) -> dict:
+                    plot: str | None = None, model: str | None = None, progress: bool = True) -> dict:
     """Evaluate ``policy_run`` over ``trials`` trials; returns the result dict with
-    ``written``, the files it wrote. Nothing is written for an invalid request."""
+    ``written``, the files it wrote. Nothing is written for an invalid request. ``model``:
+    the dreaming model's folder, where it is not where the policy expects it
+    (``learn.run.model_path`` checks it is the one the policy was learned in)."""
     if mode not in ("offline", "online"):
         raise ValueError(f"mode must be 'offline' or 'online', got {mode!r}")
     if trials < 1:
         raise ValueError(f"--trials must be >= 1, got {trials}")
-    cfg, model, mparams, policy, pparams = run.load_policy(policy_run)
-    mrun = run.model_path(policy_run)
+    mrun = run.model_path(policy_run, model)
+    cfg, model, mparams, policy, pparams = run.load_policy(policy_run, mrun)
     mcfg = model.cfg
     if mode == "offline":
         if targets or obstacle or export or precision != "float32" or dream_replay:

@@ -68,19 +68,31 @@ def real_bank(model, mparams, mcfg, model_run: str, batch: int = 256, in_view: b
     return bank[seen]
 
 
-def model_path(run: str) -> str:
-    """The dreaming model's run folder of the policy run ``run``."""
+def model_path(run: str, model: str | None = None) -> str:
+    """The dreaming model's run folder of the policy run ``run``: ``model`` when given,
+    else the one it was learned in, looked for where it was, beside the policy as it
+    was (for a policy moved or copied with its model) and at its absolute path. It must
+    be the model the policy was learned in, by content (``train.model_digest``): a
+    different model at any of those paths is refused, naming both digests."""
     saved = train.read_json(os.path.join(run, "config.json"))
-    return _model_path(C.from_dict(LearnConfig, saved["config"]), saved)
-
-
-def _model_path(cfg: LearnConfig, saved: dict) -> str:
-    if os.path.isdir(cfg.model):
-        return cfg.model
-    alt = saved.get("model_abspath", "")
-    if alt and os.path.isdir(alt):
-        return alt
-    raise LearnError(f"the dreaming model {cfg.model!r} of this policy is not there (nor {alt!r})")
+    cfg = C.from_dict(LearnConfig, saved["config"])
+    want = saved.get("model_digest")
+    here = [os.path.normpath(os.path.join(run, saved["model_relpath"]))] if "model_relpath" in saved else []
+    candidates = [model] if model else [cfg.model, *here, saved.get("model_abspath", "")]
+    candidates = [c for c in dict.fromkeys(candidates) if c and os.path.isdir(c)]
+    if not candidates:
+        where = model or " nor ".join(repr(c) for c in dict.fromkeys([cfg.model, *here, saved.get("model_abspath")])
+                                       if c)
+        raise LearnError(f"the dreaming model of {run} is not there ({where}); name it with --model")
+    if want is None:  # a policy learned before digests were recorded: by path alone
+        return candidates[0]
+    found = {c: train.model_digest(c) for c in candidates}
+    for c, digest in found.items():
+        if digest == want:
+            return c
+    c, digest = next(iter(found.items()))
+    raise LearnError(f"{c} is not the model {run} was learned in: its checkpoint's digest is {digest[:16]}, the "
+                     f"policy's model had {want[:16]}; its actions only make sense on that model's states")
 
 
 def learn(out: str, cfg: LearnConfig, resume: bool = False, progress: bool = True) -> dict:
@@ -124,18 +136,22 @@ def seed_folder(out: str, seed: int) -> str:
     return os.path.join(out, f"seed_{seed}")
 
 
-def _prepare(out: str, cfg: LearnConfig, mcfg, resume: bool) -> None:
+def _prepare(out: str, cfg: LearnConfig, mcfg, resume: bool, digest: str) -> None:
     """Check that ``out`` may be (re)started and write its config.json."""
     state_path, cfg_path = os.path.join(out, "state.json"), os.path.join(out, "config.json")
     if os.path.exists(state_path) and not resume:
         raise LearnError(f"{out} already holds a policy run; pass --resume to continue it, or choose another --out")
     if resume and os.path.exists(cfg_path):
-        saved = C.from_dict(LearnConfig, train.read_json(cfg_path)["config"])
-        if saved != cfg:
+        record = train.read_json(cfg_path)
+        if C.from_dict(LearnConfig, record["config"]) != cfg:
             raise LearnError(f"{out}: --resume with a different config than the run's config.json")
+        if record.get("model_digest", digest) != digest:
+            raise LearnError(f"{out}: --resume on another model than the one it was learned in: {cfg.model}'s "
+                             f"checkpoint digest is {digest[:16]}, the run's model had {record['model_digest'][:16]}")
     else:
         os.makedirs(out, exist_ok=True)
         data.write_json(cfg_path, {"config": C.to_dict(cfg), "model_abspath": os.path.abspath(cfg.model),
+                                   "model_relpath": os.path.relpath(cfg.model, out), "model_digest": digest,
                                    "model_config": C.to_dict(mcfg)})
 
 
@@ -194,8 +210,9 @@ def _learn(folders: list, cfgs: list, resume: bool, progress: bool, loaded=None)
     learns = cfg.algo in MAKERS
     bank = jnp.asarray(real_bank(model, mparams, mcfg, cfg.model, in_view=cfg.view_starts)) \
         if learns and cfg.starts != "random" else jnp.zeros((1, *mcfg.model.state_shape()))
+    digest = train.model_digest(cfg.model)
     for out, c in zip(folders, cfgs):
-        _prepare(out, c, mcfg, resume)
+        _prepare(out, c, mcfg, resume, digest)
     if not learns:
         for out in folders:
             data.write_json(os.path.join(out, "state.json"), {"updates": 0, "checkpoint": None})
@@ -263,9 +280,10 @@ def draw_curve(out: str, history: list, cfg: LearnConfig) -> None:
     draw.save(os.path.join(out, "learning_curve.png"), img)
 
 
-def load_policy(run: str):
+def load_policy(run: str, model: str | None = None):
     """``(cfg, model, mparams, policy, policy_params)`` of a learn run folder, where
-    ``policy(policy_params, key, s) -> (actions, u)`` acts deterministically."""
+    ``policy(policy_params, key, s) -> (actions, u)`` acts deterministically; the model
+    is found and checked by :func:`model_path` (``model``: a folder to use instead)."""
     cfg_path, state_path = os.path.join(run, "config.json"), os.path.join(run, "state.json")
     if not os.path.isfile(cfg_path) and os.path.isfile(os.path.join(run, SWEEP_FILE)):
         seeds = train.read_json(os.path.join(run, SWEEP_FILE)).get("seeds") or [0]
@@ -279,7 +297,7 @@ def load_policy(run: str):
         st = train.read_json(state_path)
     except (ValueError, KeyError, TypeError) as e:
         raise LearnError(f"{run}: unreadable run files ({e})") from None
-    model, mparams, mcfg = train.load_run(_model_path(cfg, saved))
+    model, mparams, mcfg = train.load_run(model_path(run, model))
     if cfg.algo == "constant":
         return cfg, model, mparams, constant_forward, None
     if cfg.algo == "mpc":
