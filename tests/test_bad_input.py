@@ -80,6 +80,27 @@ def test_frames_import_in_natural_order(tmp_path, capsys):
     images = np.load(data.episode_path(out, 0))["images"]
     assert [int(im.mean().round()) for im in images] == [20 * i for i in range(12)]
     assert data.natural_order(["f10", "f2", "f1"]) == ["f1", "f2", "f10"]
+    printed = capsys.readouterr().out
+    assert "12 frames in natural name order, frame_0.png to frame_11.png" in printed
+    assert "converted every frame to 32x32 RGB from 12 at 40x40 3-channel" in printed
+
+
+def test_frames_of_mixed_sizes_and_other_files_are_reported(tmp_path, capsys):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "a_0.png"), np.full((32, 32, 3), 50, np.uint8))
+    cv2.imwrite(str(frames / "a_1.png"), np.full((48, 64), 90, np.uint8))  # grey, another size
+    (frames / "notes.txt").write_text("not a frame")
+    actions = tmp_path / "actions.csv"
+    actions.write_text("d_alpha_deg,d_v_cm,d_omega_deg\n0,10,0\n")
+    out = str(tmp_path / "imp")
+    assert main(["import-recording", "--frames", str(frames), "--actions", str(actions), "--out", out,
+                 "--image-size", "32"]) == 0
+    printed = capsys.readouterr().out
+    assert "skipped 1 file(s) that are not images: notes.txt" in printed
+    assert "1 at 32x32 3-channel (first a_0.png); 1 at 64x48 grey (first a_1.png)" in printed
+    notes = json.load(open(os.path.join(out, "manifest.json")))["sources"][0]["notes"]
+    assert len(notes) == 3 and all(n in printed for n in notes)
 
 
 def test_a_policy_is_bound_to_its_model_by_content(tiny_run, tiny_recording, eval_recording, tmp_path, capsys):

@@ -55,6 +55,8 @@ def cmd_import(args):
     m = importing.import_recording(args.out, args.actions, video=args.video, frames=args.frames,
                                    poses_csv=args.poses, goal_csv=args.goal, image_size=args.image_size,
                                    append=args.append)
+    for note in m["sources"][-1].get("notes", []):
+        print(f"note: {note}")
     print(f"{args.out}: {m['episodes']} episode(s) imported at {m['image_size'][1]}x{m['image_size'][0]}")
 
 

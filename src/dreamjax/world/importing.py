@@ -1,6 +1,6 @@
 """Import a real robot's recording into the recording schema (DESIGN.md).
 
-Input: a video file or a folder of images (sorted by name), ``actions.csv`` with
+Input: a video file or a folder of images (in natural name order), ``actions.csv`` with
 columns ``d_alpha_deg,d_v_cm,d_omega_deg`` (one row per action, T rows), and
 optionally ``poses.csv`` (``x_m,y_m,theta_rad``, T+1 rows) and ``goal.csv``
 (``goal``: 0/1, T+1 rows). Frames are read with OpenCV, turned from BGR to RGB and
@@ -61,16 +61,37 @@ def read_video(path: str, size: int) -> np.ndarray:
     return np.stack(frames)
 
 
-def read_frames(folder: str, size: int) -> np.ndarray:
+def read_frames(folder: str, size: int, notes: list | None = None) -> np.ndarray:
     """Images of a folder in natural name order (frame_2 before frame_10,
-    ``data.natural_order``), as uint8 (N, size, size, 3) RGB."""
+    ``data.natural_order``), as uint8 (N, size, size, 3) RGB. What was skipped (files
+    that are not images) or converted (grey or 4-channel frames, mixed sizes) is
+    appended to ``notes`` as one line each."""
     if not os.path.isdir(folder):
         raise data.RecordingError(f"{folder}: frames folder not found")
-    names = data.natural_order(n for n in os.listdir(folder) if n.lower().endswith(IMAGE_EXTENSIONS))
+    entries = sorted(os.listdir(folder))
+    names = data.natural_order(n for n in entries if n.lower().endswith(IMAGE_EXTENSIONS))
     if not names:
         raise data.RecordingError(f"{folder}: no image files ({', '.join(IMAGE_EXTENSIONS)}) found")
-    return np.stack([_to_rgb(cv2.imread(os.path.join(folder, n), cv2.IMREAD_COLOR), size,
-                             os.path.join(folder, n)) for n in names])
+    frames, shapes = [], {}
+    for n in names:
+        path = os.path.join(folder, n)
+        raw = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+        if raw is not None and raw.dtype == np.uint16:
+            raw = (raw // 257).astype(np.uint8)
+        if raw is not None and raw.size:
+            kind = "grey" if raw.ndim == 2 else f"{raw.shape[2]}-channel"
+            shapes.setdefault((raw.shape[1], raw.shape[0], kind), []).append(n)
+        frames.append(_to_rgb(raw, size, path))
+    if notes is not None:
+        skipped = [n for n in entries if n not in names and os.path.isfile(os.path.join(folder, n))]
+        if skipped:
+            notes.append(f"{folder}: skipped {len(skipped)} file(s) that are not images: {', '.join(skipped[:5])}"
+                         + (" ..." if len(skipped) > 5 else ""))
+        if len(shapes) > 1 or any(k != "3-channel" or (w, h) != (size, size) for w, h, k in shapes):
+            kinds = "; ".join(f"{len(v)} at {w}x{h} {k} (first {v[0]})" for (w, h, k), v in shapes.items())
+            notes.append(f"{folder}: converted every frame to {size}x{size} RGB from {kinds}")
+        notes.append(f"{folder}: {len(names)} frames in natural name order, {names[0]} to {names[-1]}")
+    return np.stack(frames)
 
 
 def read_csv(path: str, columns: tuple[str, ...]) -> np.ndarray:
@@ -113,7 +134,8 @@ def import_recording(out: str, actions_csv: str, video: str | None = None, frame
     if (video is None) == (frames is None):
         raise ValueError("give exactly one of video= or frames=")
     source = video if video is not None else frames
-    images = read_video(video, image_size) if video is not None else read_frames(frames, image_size)
+    notes = []
+    images = read_video(video, image_size) if video is not None else read_frames(frames, image_size, notes)
     acts = read_csv(actions_csv, A.NAMES)
     if len(images) != len(acts) + 1:
         raise data.RecordingError(
@@ -138,7 +160,8 @@ def import_recording(out: str, actions_csv: str, video: str | None = None, frame
 
     manifest_path = os.path.join(out, data.MANIFEST)
     entry = {"frames": os.path.abspath(source), "actions": os.path.abspath(actions_csv),
-             "poses": poses_csv and os.path.abspath(poses_csv), "goal": goal_csv and os.path.abspath(goal_csv)}
+             "poses": poses_csv and os.path.abspath(poses_csv), "goal": goal_csv and os.path.abspath(goal_csv),
+             "notes": notes}
     if os.path.exists(manifest_path):
         if not append:
             raise data.RecordingError(f"{out} already holds a recording; pass --append to add an episode to it")
