@@ -68,17 +68,17 @@ def seg_recording(tmp_path_factory):
 def interrupt_after_first_checkpoint(monkeypatch):
     """``arm()`` makes runs stop (KeyboardInterrupt) right after their first checkpoint
     and returns ``disarm()``, which lets runs go on normally again."""
-    from dreamjax.dream import train
+    from dreamjax import runs
 
-    real_prune = train.prune_checkpoints
+    real_prune = runs.prune_checkpoints
 
     def interrupt(*args, **kw):
         real_prune(*args, **kw)
         raise KeyboardInterrupt
 
     def arm():
-        monkeypatch.setattr(train, "prune_checkpoints", interrupt)
-        return lambda: monkeypatch.setattr(train, "prune_checkpoints", real_prune)
+        monkeypatch.setattr(runs, "prune_checkpoints", interrupt)
+        return lambda: monkeypatch.setattr(runs, "prune_checkpoints", real_prune)
 
     return arm
 

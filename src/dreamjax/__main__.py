@@ -69,11 +69,11 @@ def cmd_show(args):
 
 def cmd_train_model(args):
     from dreamjax import config as C
-    from dreamjax import recipes
+    from dreamjax import recipes, runs
     from dreamjax.dream import train
 
     if args.resume and os.path.exists(os.path.join(args.out, "config.json")):
-        saved = train.read_json(os.path.join(args.out, "config.json"))["config"]
+        saved = runs.read_json(os.path.join(args.out, "config.json"))["config"]
         cfg = C.from_dict(train.DreamConfig, saved)
         if args.data or args.recipe or any(not o.startswith("train.transition_epochs=") for o in args.overrides):
             raise ValueError("--resume continues a run with its own config: give no --data or --recipe, and no "
@@ -88,7 +88,7 @@ def cmd_train_model(args):
 
 
 def cmd_evaluate_model(args):
-    from dreamjax import data
+    from dreamjax import data, runs
     from dreamjax.dream import metrics, train
 
     if args.smoothness < 0:
@@ -98,7 +98,7 @@ def cmd_evaluate_model(args):
     model, params, cfg = train.load_run(args.model)
     root = args.data or cfg.data
     rec = train.model_inputs(data.load(root), cfg.model)
-    run_config = train.read_json(os.path.join(args.model, "config.json"))
+    run_config = runs.read_json(os.path.join(args.model, "config.json"))
     held, which = metrics.held_out(rec, cfg, run_config)
     m = metrics.evaluate(model, params, held, seed=args.seed)
     m.update({"model": args.model, "variant": cfg.model.variant, "data": root, "evaluated_on": which})
@@ -209,20 +209,19 @@ def _seeds(text: str) -> list:
 def _model_recipe(model: str) -> str | None:
     """The recipe a train-model run was trained with ('paper' where none is recorded: its
     fields are the defaults), or None where ``model`` holds no run."""
-    from dreamjax.dream import train
+    from dreamjax import runs
 
     path = os.path.join(model, "config.json")
     if not os.path.exists(path):
         return None
-    return train.read_json(path).get("config", {}).get("recipe") or "paper"  # no recipe recorded: the defaults
+    return runs.read_json(path).get("config", {}).get("recipe") or "paper"  # no recipe recorded: the defaults
 
 
 def cmd_learn(args):
     import numpy as np
 
     from dreamjax import config as C
-    from dreamjax import recipes
-    from dreamjax.dream import train
+    from dreamjax import recipes, runs
     from dreamjax.learn import common, run
 
     seeds = _seeds(args.seeds) if args.seeds else None
@@ -231,7 +230,7 @@ def cmd_learn(args):
     if args.resume and saved:
         if args.overrides or args.model or args.algo or args.task or args.starts or args.seeds or args.recipe:
             raise ValueError("--resume continues a run with its own config: give only --out")
-        record = train.read_json(saved)
+        record = runs.read_json(saved)
         cfg, seeds = C.from_dict(common.LearnConfig, record["config"]), record.get("seeds")
     else:
         given = {k: v for k, v in dict(model=args.model, algo=args.algo, task=args.task, starts=args.starts).items()
@@ -256,14 +255,13 @@ def cmd_learn(args):
 
 
 def cmd_evaluate(args):
-    from dreamjax import recipes
-    from dreamjax.dream import train
+    from dreamjax import recipes, runs
     from dreamjax.evaluate import run
 
     trials = args.trials
     if trials is None:
         saved = os.path.join(args.policy, "config.json")
-        own = train.read_json(saved).get("config", {}).get("recipe") if os.path.exists(saved) else None
+        own = runs.read_json(saved).get("config", {}).get("recipe") if os.path.exists(saved) else None
         trials = getattr(recipes.evaluate_config(args.recipe or own or "paper"), f"{args.mode}_trials")
     result = run.evaluate_policy(args.policy, args.mode, trials, args.seed, args.data, args.targets, args.obstacle,
                                  args.export, args.precision, args.dream_replay, args.json, args.plot,

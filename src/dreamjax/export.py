@@ -15,9 +15,8 @@ import jax
 import numpy as np
 
 from dreamjax import actions as A
-from dreamjax import data
+from dreamjax import data, runs
 from dreamjax.dream import rollout as R
-from dreamjax.dream import train
 from dreamjax.errors import StageError
 from dreamjax.learn import run
 from dreamjax.model.dreaming import TARGET_SCALE_M, ModelConfig, encoder_plan
@@ -77,8 +76,8 @@ def export(policy_run: str, out: str, model_run: str | None = None) -> dict:
     arrays = flat_arrays(mparams, actor, cfg.reach)
     shapes = {k: list(v.shape) for k, v in sorted(arrays.items())}
     fp = robot.fingerprint(nets, shapes)
-    model_state = train.read_json(os.path.join(learned_in, "state.json"))
-    policy_state = train.read_json(os.path.join(policy_run, "state.json"))
+    model_state = runs.read_json(os.path.join(learned_in, "state.json"))
+    policy_state = runs.read_json(os.path.join(policy_run, "state.json"))
     meta = {
         "format": robot.FORMAT, "schema_version": robot.SCHEMA_VERSION,
         "input": {"size": mcfg.image_size, "channels": "RGB", "dtype": "uint8", "scale": "1/255",
@@ -91,8 +90,8 @@ def export(policy_run: str, out: str, model_run: str | None = None) -> dict:
         "reach_m": cfg.reach, "target_scale_m": TARGET_SCALE_M,
         "source": {"model": os.path.abspath(learned_in), "model_checkpoint": model_state.get("checkpoint"),
                    "policy": os.path.abspath(policy_run), "policy_checkpoint": policy_state.get("checkpoint"),
-                   "model_config": train.read_json(os.path.join(learned_in, "config.json"))["config"],
-                   "learn_config": train.read_json(os.path.join(policy_run, "config.json"))["config"]},
+                   "model_config": runs.read_json(os.path.join(learned_in, "config.json"))["config"],
+                   "learn_config": runs.read_json(os.path.join(policy_run, "config.json"))["config"]},
     }
     stored = {**arrays, "meta/fingerprint": np.frombuffer(fp.encode(), np.uint8)}
     data.atomic_write(out, lambda f: np.savez(f, **stored))

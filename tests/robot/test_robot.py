@@ -209,8 +209,8 @@ def test_export_errors(tiny_run, tmp_path, exported):
     run.learn(const, run.LearnConfig(model=tiny_run, algo="constant"), progress=False)
     with pytest.raises(StageError, match="no network to export"):
         run_export(const, str(tmp_path / "c.npz"))
-    with pytest.raises(StageError, match="was learned in the dream of"):
-        run_export(exported[0], str(tmp_path / "m.npz"), model=str(tmp_path))
+    with pytest.raises(StageError, match="is .* a train-model output folder"):
+        run_export(exported[0], str(tmp_path / "m.npz"), model=str(tmp_path))  # not a model at all
 
 
 def run_export(policy, out, model=None):

@@ -43,11 +43,8 @@ and ends with the same parameters as an uninterrupted run.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import math
 import os
-import shutil
 import time
 
 import jax
@@ -58,9 +55,8 @@ from tqdm import tqdm
 
 from dreamjax.rng import make_key
 from dreamjax import config as C
-from dreamjax import data
+from dreamjax import data, runs
 from dreamjax.dream import augment, losses
-from dreamjax.errors import StageError
 from dreamjax.model import pretrained
 from dreamjax.model.dreaming import TARGET_SCALE_M, DreamingModel, ModelConfig, occupancy_images, param_shapes
 from dreamjax import geometry
@@ -127,8 +123,8 @@ INIT_STREAM = 2**31 - 1  # fold_in index of the initialisation key; epochs use 0
 BOOTSTRAP_STREAM = 3  # SeedSequence entry of the bootstrap counts
 
 
-class TrainingError(StageError):
-    """Training cannot go on (NaN loss, bad run folder, bad checkpoint)."""
+class TrainingError(runs.RunError):
+    """Training cannot go on (NaN loss, bad run folder, a need the config or recording does not meet)."""
 
 
 def make_optimizer(tc: TrainConfig, steps_per_epoch: int):
@@ -167,95 +163,7 @@ def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
     return jax.jit(train_step, static_argnames="frozen"), jax.jit(eval_step)
 
 
-# -- the shell: run folders and checkpoints -----------------------------------------
-def _checkpointer():
-    import orbax.checkpoint as ocp
-
-    return ocp.StandardCheckpointer()
-
-
-def checkpoint_path(run: str, step: int, prefix: str = "epoch") -> str:
-    """The absolute path of the checkpoint ``checkpoints/<prefix>_NNNN`` of ``run``."""
-    return os.path.abspath(os.path.join(run, "checkpoints", f"{prefix}_{step:04d}"))
-
-
-def save_checkpoint(run: str, step: int, params, opt_state, prefix: str = "epoch") -> str:
-    """Write ``checkpoints/<prefix>_NNNN/{params,opt_state}`` (Orbax, atomic per item).
-    Learners store their actor as ``params`` and their whole state as ``opt_state``."""
-    path = checkpoint_path(run, step, prefix)
-    if os.path.exists(path):
-        shutil.rmtree(path)
-    ckpt = _checkpointer()
-    for name, tree in (("params", params), ("opt_state", opt_state)):
-        ckpt.save(os.path.join(path, name), tree)
-        ckpt.wait_until_finished()
-    return path
-
-
-def _short(e: Exception) -> str:
-    text = f"{type(e).__name__}: {e}"
-    return text if len(text) < 300 else text[:300] + " ..."
-
-
-def _innermost(e: Exception) -> str:
-    """The first line of the deepest cause of ``e``: for a damaged Orbax checkpoint,
-    TensorStore's own word on which array and file it could not read."""
-    while (e.__cause__ or e.__context__) is not None:
-        e = e.__cause__ or e.__context__
-    line = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-    return line if len(line) < 400 else line[:400] + " ..."
-
-
-def restore_checkpoint(path: str, params_like, opt_state_like=None):
-    """Restore ``{"params"[, "opt_state"]}`` shaped like the given trees, with clear
-    errors for a missing, corrupt or foreign checkpoint."""
-    import orbax.checkpoint as ocp
-
-    ppath = os.path.join(os.path.abspath(path), "params")
-    if not os.path.isdir(ppath):
-        raise TrainingError(f"checkpoint not found: {ppath}")
-    ckpt = _checkpointer()
-    try:
-        tree = ckpt.metadata(ppath)
-        tree = getattr(tree, "item_metadata", tree)
-        tree = getattr(tree, "tree", tree)
-        stored = param_shapes(jax.tree_util.tree_map(lambda m: np.zeros(m.shape, np.int8), tree,
-                                                     is_leaf=lambda m: hasattr(m, "shape")))
-    except Exception as e:  # orbax raises many types for unreadable folders
-        raise TrainingError(f"{path}: unreadable checkpoint ({_short(e)})") from None
-    expected = param_shapes(params_like)
-    if stored != expected:
-        missing = sorted(set(expected) - set(stored))
-        extra = sorted(set(stored) - set(expected))
-        wrong = sorted(k for k in set(expected) & set(stored) if expected[k] != stored[k])
-        parts = []
-        if missing:
-            parts.append(f"missing {missing[:3]}")
-        if extra:
-            parts.append(f"unexpected {extra[:3]}")
-        if wrong:
-            parts.append("shape of " + ", ".join(f"{k} is {stored[k]}, expected {expected[k]}" for k in wrong[:3]))
-        raise TrainingError(f"{path}: checkpoint is from another architecture: " + "; ".join(parts))
-    out = {}
-    items = [("params", params_like)] + ([("opt_state", opt_state_like)] if opt_state_like is not None else [])
-    for name, like in items:
-        abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
-        try:
-            out[name] = ckpt.restore(os.path.join(os.path.abspath(path), name), abstract)
-        except Exception as e:
-            raise TrainingError(f"{os.path.join(path, name)}: the checkpoint is damaged (truncated or overwritten "
-                                f"files): {_innermost(e)}") from None
-    for leaf in jax.tree_util.tree_leaves(out["params"]):
-        if not np.isfinite(np.asarray(leaf)).all():
-            raise TrainingError(f"{path}: checkpoint holds NaN or inf parameters")
-    return out
-
-
-def read_json(path: str):
-    with open(path) as f:
-        return json.load(f)
-
-
+# -- the shell: the run folder ------------------------------------------------------
 def load_run_config(run: str) -> tuple[DreamConfig, dict]:
     """(config, state.json) of a trained run folder."""
     cfg_path, state_path = os.path.join(run, "config.json"), os.path.join(run, "state.json")
@@ -263,27 +171,17 @@ def load_run_config(run: str) -> tuple[DreamConfig, dict]:
         if not os.path.isfile(p):
             raise TrainingError(f"{p} not found: is {run} a train-model output folder (and did it finish an epoch)?")
     try:
-        return C.from_dict(DreamConfig, read_json(cfg_path)["config"]), read_json(state_path)
+        return C.from_dict(DreamConfig, runs.read_json(cfg_path)["config"]), runs.read_json(state_path)
     except (ValueError, KeyError, TypeError) as e:
         raise TrainingError(f"{run}: unreadable run files ({e})") from None
 
 
 def model_digest(run: str) -> str:
-    """SHA-256 of the files of a trained run's last good checkpoint (the one state.json
-    names): the same for a byte-identical copy or a moved folder, different for any
-    other training. Policies record it to find and check the model they were learned in."""
+    """``runs.checkpoint_digest`` of a trained run's last good checkpoint (the one
+    state.json names): the same for a byte-identical copy or a moved folder, different
+    for any other training. Policies record it to find and check their model."""
     _, state = load_run_config(run)
-    folder = os.path.join(run, state["checkpoint"])
-    h = hashlib.sha256()
-    for root, dirs, files in os.walk(folder):
-        dirs.sort()
-        for name in sorted(files):
-            path = os.path.join(root, name)
-            h.update(os.path.relpath(path, folder).encode() + b"\0")
-            with open(path, "rb") as f:
-                for block in iter(lambda: f.read(1 << 20), b""):
-                    h.update(block)
-    return h.hexdigest()
+    return runs.checkpoint_digest(os.path.join(run, state["checkpoint"]))
 
 
 def load_run(run: str):
@@ -291,7 +189,7 @@ def load_run(run: str):
     cfg, state = load_run_config(run)
     model = DreamingModel(cfg.model)
     params_like = jax.eval_shape(model.init, make_key(0))
-    params = restore_checkpoint(os.path.join(run, state["checkpoint"]), params_like)["params"]
+    params = runs.restore_checkpoint(os.path.join(run, state["checkpoint"]), params_like)["params"]
     return model, params, cfg
 
 
@@ -442,7 +340,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
 
     start, history = 0, []
     if resume and os.path.exists(state_path):
-        saved_file = read_json(os.path.join(run, "config.json"))
+        saved_file = runs.read_json(os.path.join(run, "config.json"))
         saved = C.from_dict(DreamConfig, saved_file["config"])
         more = dataclasses.replace(saved, train=dataclasses.replace(
             saved.train, transition_epochs=cfg.train.transition_epochs))
@@ -451,10 +349,10 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
                                 f"train.transition_epochs may grow, to add transition epochs to a trained run)")
         if saved != cfg:
             data.write_json(os.path.join(run, "config.json"), {**saved_file, "config": C.to_dict(cfg)})
-        state = read_json(state_path)
-        restored = restore_checkpoint(os.path.join(run, state["checkpoint"]), params, opt_state)
+        state = runs.read_json(state_path)
+        restored = runs.restore_checkpoint(os.path.join(run, state["checkpoint"]), params, opt_state)
         params, opt_state, start = restored["params"], restored["opt_state"], state["epoch"]
-        history = read_json(os.path.join(run, "metrics.json"))["epochs"][:start]
+        history = runs.read_json(os.path.join(run, "metrics.json"))["epochs"][:start]
     else:
         os.makedirs(run, exist_ok=True)
         data.write_json(os.path.join(run, "config.json"), {
@@ -496,22 +394,13 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
                  "train": _mean(ms), "val": _mean([{n: float(v) for n, v in m.items()} for m in val]),
                  "train_s": train_s, "pairs_per_s": n_pairs / train_s}
         history.append(entry)
-        ckpt = save_checkpoint(run, epoch + 1, params, opt_state)
+        ckpt = runs.save_checkpoint(run, epoch + 1, params, opt_state)
         data.write_json(os.path.join(run, "metrics.json"), {"epochs": history})
         data.write_json(state_path, {"epoch": epoch + 1, "checkpoint": os.path.relpath(ckpt, run)})
-        prune_checkpoints(run, keep=os.path.basename(ckpt))
+        runs.prune_checkpoints(run, keep=os.path.basename(ckpt))
         if progress:
             v = entry["val"].get("loss")
             tqdm.write(f"epoch {epoch + 1}: train loss {entry['train']['loss']:.4g}"
                        + (f", val loss {v:.4g}" if v is not None else "")
                        + f", {entry['pairs_per_s']:.0f} pairs/s")
     return history[-1] if history else {}
-
-
-def prune_checkpoints(run: str, keep: str, n: int = 2, prefix: str = "epoch"):
-    """Keep the newest ``n`` checkpoints (the one in state.json among them)."""
-    folder = os.path.join(run, "checkpoints")
-    names = sorted(d for d in os.listdir(folder) if d.startswith(prefix + "_"))
-    for d in names[:-n]:
-        if d != keep:
-            shutil.rmtree(os.path.join(folder, d), ignore_errors=True)

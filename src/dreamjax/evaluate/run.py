@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 
-from dreamjax import data, draw, geometry
+from dreamjax import data, draw, geometry, runs
 from dreamjax.dream import metrics, train
 from dreamjax.evaluate import common, offline, online
 from dreamjax.learn import run
@@ -38,7 +38,7 @@ def evaluate_policy(policy_run: str, mode: str = "offline", trials: int = 500, s
         model_cfg = train.load_run_config(mrun)[0]
         root = data_root or model_cfg.data
         rec = train.model_inputs(data.load(root), mcfg)
-        rec, which = metrics.held_out(rec, model_cfg, train.read_json(os.path.join(mrun, "config.json")))
+        rec, which = metrics.held_out(rec, model_cfg, runs.read_json(os.path.join(mrun, "config.json")))
         result, kept = offline.evaluate(model, mparams, policy, pparams, rec, cfg.task, trials, seed,
                                          reach=cfg.reach)
         result.update({"data": root, "evaluated_on": which})

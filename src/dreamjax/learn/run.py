@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from dreamjax import actions as A
 from dreamjax import config as C
-from dreamjax import data, draw
+from dreamjax import data, draw, runs
 from dreamjax.dream import rollout as R
 from dreamjax.dream import train
 from dreamjax.errors import StageError
@@ -55,7 +55,7 @@ def real_bank(model, mparams, mcfg, model_run: str, batch: int = 256, in_view: b
     ``in_view`` (``view_starts``) only of the frames where the target head P puts the
     target in view (its in-view logit > 0)."""
     rec = train.model_inputs(data.load(mcfg.data), mcfg.model)
-    episodes = train.read_json(os.path.join(model_run, "config.json")).get("train_episodes")
+    episodes = runs.read_json(os.path.join(model_run, "config.json")).get("train_episodes")
     if episodes:
         rec = rec.subset(episodes)
     bank = R.encode_frames(model, mparams, rec.images, batch)
@@ -68,13 +68,26 @@ def real_bank(model, mparams, mcfg, model_run: str, batch: int = 256, in_view: b
     return bank[seen]
 
 
+def _policy_files(run: str) -> tuple[str, str]:
+    """(config.json, state.json) of a policy run folder, with an error that says what
+    ``run`` is instead (a seed sweep, or not a finished learn output)."""
+    cfg_path, state_path = os.path.join(run, "config.json"), os.path.join(run, "state.json")
+    if not os.path.isfile(cfg_path) and os.path.isfile(os.path.join(run, SWEEP_FILE)):
+        seeds = runs.read_json(os.path.join(run, SWEEP_FILE)).get("seeds") or [0]
+        raise LearnError(f"{run} is a seed sweep; give one of its runs, e.g. {seed_folder(run, seeds[0])}")
+    for p in (cfg_path, state_path):
+        if not os.path.isfile(p):
+            raise LearnError(f"{p} not found: is {run} a `learn` output folder (and did it finish a chunk)?")
+    return cfg_path, state_path
+
+
 def model_path(run: str, model: str | None = None) -> str:
     """The dreaming model's run folder of the policy run ``run``: ``model`` when given,
     else the one it was learned in, looked for where it was, beside the policy as it
     was (for a policy moved or copied with its model) and at its absolute path. It must
     be the model the policy was learned in, by content (``train.model_digest``): a
     different model at any of those paths is refused, naming both digests."""
-    saved = train.read_json(os.path.join(run, "config.json"))
+    saved = runs.read_json(_policy_files(run)[0])
     cfg = C.from_dict(LearnConfig, saved["config"])
     want = saved.get("model_digest")
     here = [os.path.normpath(os.path.join(run, saved["model_relpath"]))] if "model_relpath" in saved else []
@@ -122,7 +135,7 @@ def sweep(out: str, cfg: LearnConfig, seeds, resume: bool = False, progress: boo
     if os.path.exists(path):
         if not resume:
             raise LearnError(f"{out} already holds a seed sweep; pass --resume to continue it, or choose another --out")
-        if train.read_json(path) != record:
+        if runs.read_json(path) != record:
             raise LearnError(f"{out}: --resume with other seeds or another config than its {SWEEP_FILE}")
     else:
         os.makedirs(out, exist_ok=True)
@@ -142,7 +155,7 @@ def _prepare(out: str, cfg: LearnConfig, mcfg, resume: bool, digest: str) -> Non
     if os.path.exists(state_path) and not resume:
         raise LearnError(f"{out} already holds a policy run; pass --resume to continue it, or choose another --out")
     if resume and os.path.exists(cfg_path):
-        record = train.read_json(cfg_path)
+        record = runs.read_json(cfg_path)
         if C.from_dict(LearnConfig, record["config"]) != cfg:
             raise LearnError(f"{out}: --resume with a different config than the run's config.json")
         if record.get("model_digest", digest) != digest:
@@ -170,16 +183,16 @@ def _restore(folders, learner, state):
     """``(updates done, stacked state, histories)`` from the seed folders' checkpoints:
     all resume at the fewest updates any of them saved (an interruption between their
     writes leaves one a chunk ahead; its previous checkpoint is kept)."""
-    sts = [train.read_json(p) if os.path.exists(p := os.path.join(f, "state.json")) else {} for f in folders]
+    sts = [runs.read_json(p) if os.path.exists(p := os.path.join(f, "state.json")) else {} for f in folders]
     done = min(st.get("updates", 0) if st.get("checkpoint") else 0 for st in sts)
     if done == 0:
         return 0, state, [[] for _ in folders]
     members = []
     for i, f in enumerate(folders):
         like = _member(state, i)
-        members.append(train.restore_checkpoint(train.checkpoint_path(f, done, "update"), learner.policy(like),
+        members.append(runs.restore_checkpoint(runs.checkpoint_path(f, done, "update"), learner.policy(like),
                                                 like)["opt_state"])
-    histories = [train.read_json(os.path.join(f, "metrics.json"))["updates"][:done] for f in folders]
+    histories = [runs.read_json(os.path.join(f, "metrics.json"))["updates"][:done] for f in folders]
     return done, jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members), histories
 
 
@@ -255,12 +268,12 @@ def _learn(folders: list, cfgs: list, resume: bool, progress: bool, loaded=None)
         ckpts = []
         for i, (out, history, one) in enumerate(zip(folders, histories, members)):
             history += [{"update": done - n + j + 1, **{k: float(v[i, j]) for k, v in m.items()}} for j in range(n)]
-            ckpts.append(train.save_checkpoint(out, done, learner.policy(one), one, prefix="update"))
+            ckpts.append(runs.save_checkpoint(out, done, learner.policy(one), one, prefix="update"))
             data.write_json(os.path.join(out, "metrics.json"), {"updates": history})
             data.write_json(os.path.join(out, "state.json"), {"updates": done,
                                                               "checkpoint": os.path.relpath(ckpts[-1], out)})
         for out, ckpt in zip(folders, ckpts):
-            train.prune_checkpoints(out, keep=os.path.basename(ckpt), prefix="update")
+            runs.prune_checkpoints(out, keep=os.path.basename(ckpt), prefix="update")
         bar.update(n)
         bar.set_postfix({k: f"{np.mean([h[-1][k] for h in histories]):.3g}" for k in ("return", "goal_rate")
                          if k in histories[0][-1]}, refresh=False)
@@ -284,17 +297,11 @@ def load_policy(run: str, model: str | None = None):
     """``(cfg, model, mparams, policy, policy_params)`` of a learn run folder, where
     ``policy(policy_params, key, s) -> (actions, u)`` acts deterministically; the model
     is found and checked by :func:`model_path` (``model``: a folder to use instead)."""
-    cfg_path, state_path = os.path.join(run, "config.json"), os.path.join(run, "state.json")
-    if not os.path.isfile(cfg_path) and os.path.isfile(os.path.join(run, SWEEP_FILE)):
-        seeds = train.read_json(os.path.join(run, SWEEP_FILE)).get("seeds") or [0]
-        raise LearnError(f"{run} is a seed sweep; give one of its runs, e.g. {seed_folder(run, seeds[0])}")
-    for p in (cfg_path, state_path):
-        if not os.path.isfile(p):
-            raise LearnError(f"{p} not found: is {run} a `learn` output folder (and did it finish a chunk)?")
+    cfg_path, state_path = _policy_files(run)
     try:
-        saved = train.read_json(cfg_path)
+        saved = runs.read_json(cfg_path)
         cfg = C.from_dict(LearnConfig, saved["config"])
-        st = train.read_json(state_path)
+        st = runs.read_json(state_path)
     except (ValueError, KeyError, TypeError) as e:
         raise LearnError(f"{run}: unreadable run files ({e})") from None
     model, mparams, mcfg = train.load_run(model_path(run, model))
@@ -305,6 +312,6 @@ def load_policy(run: str, model: str | None = None):
     if not st.get("checkpoint"):
         raise LearnError(f"{run}: no checkpoint yet (state.json has none)")
     like = P.init_actor(make_key(0), mcfg.model.state_shape(), cfg.hidden)
-    actor = train.restore_checkpoint(os.path.join(run, st["checkpoint"]), like)["params"]
+    actor = runs.restore_checkpoint(os.path.join(run, st["checkpoint"]), like)["params"]
     return cfg, model, mparams, P.deterministic, actor
 
