@@ -46,7 +46,7 @@ def main(argv=None):
         p.error(f"--eval-data {args.eval_data} is the training recording; its episodes were trained on")
     seeds = [int(x) for x in args.seeds.split(",")]
     if not os.path.exists(os.path.join(args.data, "manifest.json")):
-        run("collect", "--out", args.data, "--episodes", "50", "--steps", "100", "--seed", "1")
+        run("collect", "--recipe", "paper", "--out", args.data, "--episodes", "50", "--steps", "100", "--seed", "1")
     rows = {}
     for v in args.variants.split(","):
         rows[v] = [train_and_evaluate(args, v, seed) for seed in seeds]
@@ -104,9 +104,9 @@ def train_and_evaluate(args, variant: str, seed: int) -> dict:
     done = os.path.exists(state) and json.load(open(state))["epoch"] >= args.epochs
     if not done:
         resume = ["--resume"] if os.path.exists(state) else []
-        run("train-model", "--out", out, *(resume or ["--data", args.data, "--set", f"model.variant={variant}",
-                                                      f"train.epochs={args.epochs}", f"seed={seed}",
-                                                      *args.overrides]))
+        new = ["--recipe", "paper", "--data", args.data, "--set", f"model.variant={variant}",
+               f"train.epochs={args.epochs}", f"seed={seed}", *args.overrides]
+        run("train-model", "--out", out, *(resume or new))
     metrics = os.path.join(out, "eval.json")
     run("evaluate-model", "--model", out, "--json", metrics)
     m = json.load(open(metrics))

@@ -38,7 +38,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     out_root = args.out or os.path.normpath(args.model) + "-policies"
     if not os.path.exists(os.path.join(args.eval_data, "manifest.json")):
-        run("collect", "--out", args.eval_data, "--episodes", "100", "--steps", "20", "--seed", "2",
+        run("collect", "--recipe", "paper", "--out", args.eval_data, "--episodes", "100", "--steps", "20", "--seed", "2",
             "--near-fraction", "0")
     rows = {}
     for algo in args.algos.split(","):

@@ -88,98 +88,11 @@ def cmd_train_model(args):
 
 
 def cmd_evaluate_model(args):
-    from dreamjax import data, runs
-    from dreamjax.dream import metrics, train
+    from dreamjax import data
+    from dreamjax.diagnose import report
 
-    if args.smoothness < 0:
-        raise ValueError(f"--smoothness takes a number of start poses >= 0, got {args.smoothness}")
-    if args.plans_picture and not args.plans:
-        raise ValueError("--plans-picture draws the --plans check: give --plans DATA too")
-    model, params, cfg = train.load_run(args.model)
-    root = args.data or cfg.data
-    rec = train.model_inputs(data.load(root), cfg.model)
-    run_config = runs.read_json(os.path.join(args.model, "config.json"))
-    held, which = metrics.held_out(rec, cfg, run_config)
-    m = metrics.evaluate(model, params, held, seed=args.seed)
-    m.update({"model": args.model, "variant": cfg.model.variant, "data": root, "evaluated_on": which})
-    for k in ("D1", "D2", "recon_mse", "goal_precision", "goal_recall"):
-        v = m[k]
-        print(f"{k:>15}: {'n/a' if v is None else f'{v:.4f}'}")
-    print(f"{'':>15}  ({m['pairs']} pairs, {m['goal_frames']} goal frames, {which} of {root})")
-    views = metrics.dream_views(model, params, held, seed=args.seed)
-    if views is not None:
-        m["dream_views"] = views
-        print(f"{'dreamed views':>15}: per-pixel MSE against the real view k steps ahead, dreamed open loop from "
-              f"Enc(I_t) with the recorded actions ({views['1']['windows']} windows); 'followed' is the share "
-              f"of the change of view the dream draws (1: as re-encoding the real view, 0: as not moving)")
-        for part, title in (("all", "whole view"), ("target", "target pixels")):
-            rows = [(k, v if part == "all" else v.get("target")) for k, v in views.items()]
-            if any(r is None for _, r in rows):
-                continue
-            print(f"{title:>15}: {'k':>2} {'dream':>7} {'still':>7} {'mean':>7} {'recon':>7} {'followed':>8}")
-            for k, r in rows:
-                followed = "n/a" if r["followed"] is None else f"{r['followed']:.2f}"
-                print(f"{'':>15}  {k:>2} {r['dream']:7.4f} {r['still']:7.4f} {r['mean']:7.4f} {r['recon']:7.4f} "
-                      f"{followed:>8}")
-    if args.smoothness:
-        from dreamjax.diagnose import smoothness
-
-        m["pose_sensitivity"] = smoothness.pose_sensitivity(model, params, args.smoothness, args.seed)
-        for name, r in m["pose_sensitivity"].items():
-            d1 = "n/a" if r["D1"] is None else f"{r['D1']:.2f}"
-            print(f"{name:>15}: the state moves {r['state_change_l1']:7.1f} (L1), D1 of f {d1}")
-        print(f"{'':>15}  ({args.smoothness} starts in the office, every move from the same pose)")
-    if args.plans:
-        from dreamjax.errors import StageError
-        from dreamjax.diagnose import checks
-
-        plan_rec = train.model_inputs(data.load(args.plans), cfg.model)
-        plans = checks.plan_check(model, params, plan_rec)
-        m["plans"] = {"data": args.plans, **plans}
-        spread = lambda r: f", spread {r['dream_spread']:.3g}/step" if cfg.model.ensemble > 1 else ""
-        for name in ("constant", "oracle"):
-            r = plans[name]
-            seen = f", H on real views {r['real_view_goal_rate']:.2f}" if "real_view_goal_rate" in r else ""
-            print(f"{name + ' plan':>15}: dreamed return {r['dream_return']:7.2f}, dreamed goal rate "
-                  f"{r['dream_goal_rate']:.2f}{seen}{spread(r)}, real success {100 * r['real_success']:.0f}%")
-        still = plans["still"]
-        print(f"{'still plan':>15}: dreamed goal rate {still['dream_goal_rate']:.2f}{spread(still)} (standing still "
-              f"never reaches the target: each of these goals is false, and a learner can collect it)")
-        if "goal_recall" in plans["oracle"]:
-            pct = lambda r: "n/a" if r["recall"] is None else f"{100 * r['recall']:.0f}% of {r['plans']}"
-            lead = ", ".join(f"{k} steps ahead {pct(r)}" for k, r in plans["oracle"]["goal_recall"].items())
-            print(f"{'goal recall':>15}: {lead} (the dream, started from the real view k steps before H fires "
-                  f"on the real views along the oracle plan, fires within a step of k)")
-        print(f"{'oracle margin':>15}: {plans['oracle_margin']:.2f}  ({plans['starts']} starts of {args.plans}; "
-              f"> 0 when the dream rewards turning to the target over driving straight)")
-        sweep = plans["turn_sweep"]
-        print(f"{'turn sweep':>15}: the dream's pick of turn-then-drive ({len(sweep['alphas_deg'])} turns) succeeds "
-              f"{100 * sweep['pick_real_success']:.0f}% (straight {100 * sweep['straight_real_success']:.0f}%, best "
-              f"in hindsight {100 * sweep['best_real_success']:.0f}%); picked turn vs bearing r = "
-              f"{sweep['pick_bearing_corr']:.2f}")
-        span = lambda r: f"{r[0]:g}-{r[1]:g} m" if r[1] is not None else f"over {r[0]:g} m"
-        print(f"{'':>15}  by the target's distance at the start: " + ", ".join(
-            f"{span(b['range_m'])}: {100 * b['pick_real_success']:.0f}% (straight "
-            f"{100 * b['straight_real_success']:.0f}%) of {b['starts']}" for b in sweep["by_distance"]))
-        if args.plans_picture:
-            from dreamjax import draw
-
-            draw.save(args.plans_picture, checks.turn_picture(model, params, plan_rec))
-            print(f"wrote {args.plans_picture}")
-        try:
-            probe = checks.bearing_probe(model, params, rec, plan_rec)
-        except StageError as e:
-            print(f"{'bearing probe':>15}: n/a ({e})")
-        else:
-            m["plans"]["bearing_probe"] = probe
-            print(f"{'bearing probe':>15}: R^2 {probe['r2']:.2f}, left/right right {100 * probe['sign_accuracy']:.0f}% "
-                  f"(ridge from Enc to the target's bearing, fitted on {probe['fit_starts']} starts of {root}, "
-                  f"tested on {probe['test_starts']} of {args.plans}; near 50% when the state lacks it)")
-            along = ", ".join(f"step {j} R^2 {r['r2']:.2f}" + (f" (real views {r['real_view_r2']:.2f})"
-                                                               if "real_view_r2" in r else "") + f" on {r['in_view']}"
-                              for j, r in probe["dream"].items())
-            print(f"{'':>15}  along dreamed turns, where the target is in view: {along}; near the real views' "
-                  f"when the dream keeps the target")
+    m = report.model_report(args.model, args.data, args.seed, args.plans, args.smoothness, args.plans_picture)
+    print(report.format_report(m))
     if args.json:
         data.write_json(args.json, m)
         print(f"wrote {args.json}")

@@ -10,6 +10,7 @@ import pytest
 
 from dreamjax import actions as A
 from dreamjax import config as C
+from dreamjax import runs
 from dreamjax.dream import augment, losses, train
 from dreamjax.model.dreaming import DreamingModel, ModelConfig, param_shapes
 from dreamjax.rng import make_key
@@ -104,7 +105,7 @@ def test_bad_checkpoints_are_clear_errors(trained, tiny_recording, tmp_path):
     run = str(tmp_path / "missing")
     shutil.copytree(trained, run)
     shutil.rmtree(os.path.join(run, "checkpoints", "epoch_0002"))
-    with pytest.raises(train.TrainingError, match="checkpoint not found"):
+    with pytest.raises(runs.RunError, match="checkpoint not found"):
         train.load_run(run)
     # Corrupt files.
     run = str(tmp_path / "corrupt")
@@ -113,7 +114,7 @@ def test_bad_checkpoints_are_clear_errors(trained, tiny_recording, tmp_path):
         for f in files:
             with open(os.path.join(root, f), "wb") as fh:
                 fh.write(b"\x00garbage")
-    with pytest.raises(train.TrainingError, match="epoch_0002"):
+    with pytest.raises(runs.RunError, match="epoch_0002"):
         train.load_run(run)
     # A checkpoint from another architecture.
     other = str(tmp_path / "other")
@@ -123,7 +124,7 @@ def test_bad_checkpoints_are_clear_errors(trained, tiny_recording, tmp_path):
     shutil.rmtree(os.path.join(run, "checkpoints"))
     shutil.copytree(os.path.join(other, "checkpoints"), os.path.join(run, "checkpoints"))
     train.data.write_json(os.path.join(run, "state.json"), {"epoch": 1, "checkpoint": "checkpoints/epoch_0001"})
-    with pytest.raises(train.TrainingError, match=r"another architecture: shape of decoder/conv_0/kernel is "
+    with pytest.raises(runs.RunError, match=r"another architecture: shape of decoder/conv_0/kernel is "
                                                   r"\(3, 3, 4, 256\), expected \(3, 3, 8, 256\)"):
         train.load_run(run)
 
@@ -566,7 +567,7 @@ def test_shift_translates_each_window_as_one(seg_recording):
 def test_shift_trains_on_shifted_windows_and_checks_its_range(tiny_recording, tmp_path):
     rec = train.data.load(tiny_recording)
     for bad in ("train.shift=-1", f"train.shift={rec.image_size[0] // 2}"):
-        with pytest.raises(train.TrainingError, match="train.shift"):
+        with pytest.raises((ValueError, train.TrainingError), match="train.shift must be"):
             train.prepare(tiny_cfg(tiny_recording, bad), rec)
     with pytest.raises(train.TrainingError, match="target_pos_weight"):
         train.prepare(tiny_cfg(tiny_recording, "train.shift=2", "train.target_pos_weight=1"), rec)
