@@ -330,18 +330,18 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
         run.learn(str(tmp_path / "pen"), cfg(tiny_run, "reinforce", "penalty=1"), progress=False)
     assert not os.path.exists(tmp_path / "pen")
     for name in ("aim", "reach", "shaping"):
-        with pytest.raises(ValueError, match=f"{name}=1.0 is for the approach task"):
+        with pytest.raises(ValueError, match=f"{name}=1 needs the approach task .*; got task=avoid"):
             cfg(tiny_run, "reinforce", "task=avoid", f"{name}=1")
         with pytest.raises(ValueError, match=f"{name} must be >= 0"):
             cfg(tiny_run, "reinforce", f"{name}=-1")
         if name == "shaping":
             continue
-        with pytest.raises(run.LearnError, match="has no in-view output; train one with --set train.target_pos"):
+        with pytest.raises(run.LearnError, match=f"{name}=1 needs the target head's in-view output \\(train the model with --set train.target_pos"):
             run.learn(str(tmp_path / name), cfg(tiny_run, "reinforce", f"{name}=1"), progress=False)
         assert not os.path.exists(tmp_path / name)
-    with pytest.raises(ValueError, match="view_starts=true picks the real starts"):
+    with pytest.raises(ValueError, match="view_starts=true needs real starts .*; got starts=random"):
         cfg(tiny_run, "reinforce", "starts=random", "view_starts=true")
-    with pytest.raises(run.LearnError, match="view_starts=True read where the target is"):
+    with pytest.raises(run.LearnError, match="view_starts=true needs the target head's in-view output"):
         run.learn(str(tmp_path / "vs"), cfg(tiny_run, "reinforce", "view_starts=true"), progress=False)
     assert not os.path.exists(tmp_path / "vs")
     with pytest.raises(ValueError, match=r"init_action: d_v_cm=20 must lie strictly inside \(0, 20\)"):

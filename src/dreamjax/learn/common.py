@@ -67,6 +67,48 @@ class MPCConfig:
     horizon: int = 8
 
 
+# What each optional reward term of the learners (or start rule) needs: the task, the
+# starts, and of the dreaming model an ensemble or the target head's in-view output.
+# (need, what it asks for, ok(learn config, model config or None), what the config has)
+REWARD_NEEDS = {
+    "approach": ("the approach task (it reads the target or the goal)", lambda c, m: c.task == "approach",
+                 lambda c, m: f"task={c.task}"),
+    "real starts": ("real starts (starts real or combined)", lambda c, m: c.starts != "random",
+                    lambda c, m: f"starts={c.starts}"),
+    "ensemble": ("a transition ensemble (train the model with --set model.ensemble=5)",
+                 lambda c, m: m.model.ensemble >= 2, lambda c, m: f"model.ensemble={m.model.ensemble}"),
+    "in-view head": ("the target head's in-view output (train the model with --set train.target_pos_weight=3000 "
+                     "train.target_view_weight=100)", lambda c, m: m.model.target_view,
+                     lambda c, m: "a model without it"),
+}
+REWARD_TERMS = {  # field: its needs
+    "penalty": ("ensemble",),
+    "aim": ("approach", "in-view head"),
+    "reach": ("approach", "in-view head"),
+    "shaping": ("approach",),
+    "view_starts": ("real starts", "in-view head"),
+}
+
+
+def check_reward_needs(cfg, mcfg=None) -> None:
+    """Raise ValueError naming the first active reward term (a field of ``cfg`` that is
+    not 0 or false) whose need is unmet; needs of the model are checked when its
+    config ``mcfg`` (a DreamConfig) is given."""
+    for field, needs in REWARD_TERMS.items():
+        value = getattr(cfg, field)
+        if not value:
+            continue
+        for name in needs:
+            what, ok, got = REWARD_NEEDS[name]
+            of_model = name in ("ensemble", "in-view head")
+            if of_model and mcfg is None:
+                continue
+            if not ok(cfg, mcfg):
+                value = str(value).lower() if isinstance(value, bool) else f"{value:g}"
+                where = f"{cfg.model}: " if of_model else ""
+                raise ValueError(f"{where}{field}={value} needs {what}; got {got(cfg, mcfg)}")
+
+
 @dataclasses.dataclass(frozen=True)
 class LearnConfig:
     """``python -m dreamjax learn``: ``model`` is a train-model run folder; ``starts``
@@ -116,15 +158,10 @@ class LearnConfig:
         R.check_task(self.task)
         if self.starts not in R.STARTS:
             raise ValueError(f"starts must be one of {R.STARTS}, got {self.starts!r}")
-        for name, v in (("penalty", self.penalty), ("aim", self.aim), ("reach", self.reach),
-                        ("shaping", self.shaping)):
-            if not v >= 0.0:
-                raise ValueError(f"{name} must be >= 0, got {v}")
-            if v and name != "penalty" and self.task != "approach":
-                raise ValueError(f"{name}={v} is for the approach task (it reads its target or goal); the task is "
-                                 f"{self.task!r}")
-        if self.view_starts and self.starts == "random":
-            raise ValueError("view_starts=true picks the real starts; it needs starts real or combined, got 'random'")
+        for name in ("penalty", "aim", "reach", "shaping"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        check_reward_needs(self)
         if not 0.0 <= self.rl.lam <= 1.0:
             raise ValueError(f"rl.lam must be in [0, 1], got {self.rl.lam}")
         if self.init_action:

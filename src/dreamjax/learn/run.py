@@ -32,7 +32,7 @@ from dreamjax.errors import StageError
 from dreamjax.learn import actor_critic, cmaes, mpc
 from dreamjax.learn import policy as P
 from dreamjax.learn import reinforce
-from dreamjax.learn.common import LearnConfig
+from dreamjax.learn.common import LearnConfig, check_reward_needs
 from dreamjax.rng import make_key
 
 MAKERS = {"reinforce": reinforce.make, "actor-critic": actor_critic.make, "cmaes": cmaes.make}
@@ -202,14 +202,10 @@ def load_model(cfg: LearnConfig):
     if not cfg.model:
         raise LearnError("--model (a train-model run folder) is required")
     model, mparams, mcfg = train.load_run(cfg.model)
-    if cfg.penalty and mcfg.model.ensemble < 2:
-        raise LearnError(f"penalty={cfg.penalty} weighs the disagreement of a transition ensemble, but {cfg.model} "
-                         f"has model.ensemble={mcfg.model.ensemble}; train one with --set model.ensemble=5")
-    if (cfg.aim or cfg.reach or cfg.view_starts) and not mcfg.model.target_view:
-        raise LearnError(f"aim={cfg.aim}, reach={cfg.reach} and view_starts={cfg.view_starts} read where the "
-                         "target is and whether it is in view "
-                         f"from the target head P, but {cfg.model} has no in-view output; train one with --set "
-                         "train.target_pos_weight=3000 train.target_view_weight=100")
+    try:
+        check_reward_needs(cfg, mcfg)
+    except ValueError as e:
+        raise LearnError(str(e)) from None
     return model, mparams, mcfg
 
 
