@@ -289,7 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Turn a robot's own recording into a dreamjax recording (one episode).")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--video", help="video file readable by OpenCV")
-    src.add_argument("--frames", help="folder of image files, sorted by name")
+    src.add_argument("--frames", help="folder of image files, in natural name order (frame_2 before frame_10)")
     p.add_argument("--actions", required=True, help="CSV with columns d_alpha_deg,d_v_cm,d_omega_deg")
     p.add_argument("--poses", help="CSV with columns x_m,y_m,theta_rad (frames rows)")
     p.add_argument("--goal", help="CSV with column goal, 0/1 (frames rows)")
