@@ -41,12 +41,12 @@ def test_approach_recipe_is_the_command_line_it_replaces():
     assert recipes.collect_config("approach") == by_hand
 
 
-def test_quick_recipe_is_approach_at_half_width_and_half_the_joint_epochs():
+def test_quick_recipe_is_approach_at_half_width_and_fewer_joint_epochs():
     quick, approach = recipes.model_config("quick", "d"), recipes.model_config("approach", "d")
     half = C.apply_overrides(approach, ["model.encoder_channels=[16,32,64,128]",
                                         "model.decoder_channels=[128,64,32,16,3]", "model.state_channels=128",
-                                        "model.transition_channels=[256,256,128]", "train.epochs=8",
-                                        "train.lr_decay_every=6"])
+                                        "model.transition_channels=[256,256,128]", "train.epochs=12",
+                                        "train.lr_decay_every=9"])
     assert quick == dataclasses.replace(half, recipe="quick")
     assert recipes.collect_config("quick") == recipes.collect_config("approach")
     assert recipes.learn_config("quick") == dataclasses.replace(recipes.learn_config("approach"), recipe="quick")

@@ -120,13 +120,13 @@ _HALF_WIDTH = {"model.encoder_channels": (16, 32, 64, 128), "model.decoder_chann
 
 QUICK = Recipe(
     name="quick",
-    summary="the approach pipeline at half the network widths and half the joint epochs, for the quickstart",
+    summary="the approach pipeline at half the network widths and 12 of its 16 joint epochs, for the quickstart",
     doc="""The approach recipe's recording and learner; every network at half its width
-    (encoder 16-128 channels, state 2x2x128, F 256-256-128) and 8 joint epochs (learning
-    rate x0.1 after 6) before the 8 transition-only epochs. Measured in docs/learning.md
+    (encoder 16-128 channels, state 2x2x128, F 256-256-128) and 12 joint epochs (learning
+    rate x0.1 after 9) before the 8 transition-only epochs. Measured in docs/learning.md
     (the quickstart): what it costs and what it keeps against the approach recipe.""",
     collect=_APPROACH_COLLECT,
-    model={**_APPROACH_MODEL, **_HALF_WIDTH, "train.epochs": 8, "train.lr_decay_every": 6},
+    model={**_APPROACH_MODEL, **_HALF_WIDTH, "train.epochs": 12, "train.lr_decay_every": 9},
     learn=_APPROACH_LEARN,
 )
 
