@@ -105,7 +105,7 @@ def still_loss(model: DreamingModel, params, s, member_w=None):
     states s (B, *state), held fixed. The office is static, so the action (0, 0, 0),
     which does not move the robot, leaves the next view as it is; random actions seldom
     come near it, and an unconstrained f moves the state as far under it as under full
-    speed ahead (measured in the README)."""
+    speed ahead (measured in docs/model.md)."""
     s = jax.lax.stop_gradient(s)
     return member_state_loss(model.step_members(params, model.tile(s), jnp.zeros((s.shape[0], 3))), s, member_w)
 
@@ -117,7 +117,7 @@ def compose_loss(model: DreamingModel, params, s, a_t, a_next, target, member_w=
     fixed (:func:`open_loop_targets`). For a model that reads the pose change (``model.action_input=pose``) this
     covers turns and moves up to twice one action's, where single random steps are
     rare: learners otherwise find, e.g., turning near 60 degrees every step, under
-    which the dream hallucinates goals (measured in the README)."""
+    which the dream hallucinates goals (measured in docs/model.md)."""
     f = model.step_members(params, model.tile(s), A.compose(a_t, a_next, jnp))
     return member_state_loss(f, target, member_w)
 

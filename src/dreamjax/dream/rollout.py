@@ -27,13 +27,13 @@ target is in view, ``train.target_view_weight``), every step also pays the aimin
 
 a dense reward from the learned model for targets so far away that H rarely fires in
 the dream; a target out of view costs as much as one 90 degrees aside, so turning the
-target out of the picture does not pay (beyond the paper; measured in the README).
+target out of the picture does not pay (beyond the paper; measured in docs/learning.md).
 
 With ``reach`` d > 0 (the same kind of model) a goal also needs P to agree: H counts
 only where P puts the target in view (v > 0.5) and within d metres of the robot's
 centre; elsewhere the dream's goal probability is 0 and the dream goes on. Learners
 otherwise find actions under which H alone fires in the dream but the robot barely
-moves (measured in the README); fooling two heads trained on different labels at once
+moves (measured in docs/model.md); fooling two heads trained on different labels at once
 is harder (beyond the paper, as the ensemble's every-member rule).
 
 With ``shaping`` w > 0 (approach) every step also gets w [H(s_t+1) - H(s_t)], the
@@ -41,7 +41,7 @@ potential-based shaping of Ng et al. (1999) with the potential w H: summed over 
 trajectory it adds w [H(s_end) - H(s_0)], so it leaves the goal reward in charge but
 tells a trajectory that ends without a goal how close to one its last state looks.
 For far targets the dream's detector rarely fires within T steps, and every such
-trajectory earns the same -T without it (beyond the paper; measured in the README).
+trajectory earns the same -T without it (beyond the paper; measured in docs/learning.md).
 H is the detector's own probability here, before ``reach`` asks P.
 """
 

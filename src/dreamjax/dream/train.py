@@ -30,7 +30,7 @@ outweigh the state's error many times over (on ``runs/fvs_gsvpsc``'s validation 
 weighted: 93 for the image, 103 and 74 for P's position and in-view terms, 12 for R's,
 against 3.3 for the one-step state), and f matched what they read, not the encoder's
 state: D1 1.09. Fitted to the frozen encodings' state error alone, f reached D1 0.79
-(README).
+(docs/model.md).
 
 The loss itself, a sum of named terms, and what each optional term needs are in
 ``dream/losses.py``; the batch augmentations in ``dream/augment.py``.

@@ -43,7 +43,7 @@ pose (forward, left, heading; ``actions.pose_change``) instead of the action its
 What the camera sees next depends on the pose change alone, and many actions share
 one: (25, 5, -28) barely moves the robot, like (0, 5, 0), but lies in a corner of the
 action box that random actions rarely visit, so a model fed the raw action guesses
-there, and the learners were measured to exploit the guess (README).
+there, and the learners were measured to exploit the guess (docs/learning.md).
 
 ``anti_alias`` (beyond the paper) blurs each stride-2 conv's input with a fixed 3x3
 binomial filter (``layers.blur3``, Zhang 2019). The paper's encoder subsamples without
