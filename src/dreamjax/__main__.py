@@ -119,17 +119,6 @@ def _seeds(text: str) -> list:
         raise ValueError(f"--seeds takes comma-separated integers, e.g. 0,1,2; got {text!r}") from None
 
 
-def _model_recipe(model: str) -> str | None:
-    """The recipe a train-model run was trained with ('paper' where none is recorded: its
-    fields are the defaults), or None where ``model`` holds no run."""
-    from dreamjax import runs
-
-    path = os.path.join(model, "config.json")
-    if not os.path.exists(path):
-        return None
-    return runs.read_json(path).get("config", {}).get("recipe") or "paper"  # no recipe recorded: the defaults
-
-
 def cmd_learn(args):
     import numpy as np
 
@@ -148,7 +137,7 @@ def cmd_learn(args):
     else:
         given = {k: v for k, v in dict(model=args.model, algo=args.algo, task=args.task, starts=args.starts).items()
                  if v is not None}
-        name = args.recipe or (args.model and _model_recipe(args.model))
+        name = args.recipe or (args.model and runs.recipe_of(args.model))
         cfg = recipes.learn_config(name, args.overrides, **given)
     if seeds is None:
         runs = [(args.out, run.learn(args.out, cfg, resume=args.resume, progress=not args.quiet))]
@@ -173,9 +162,8 @@ def cmd_evaluate(args):
 
     trials = args.trials
     if trials is None:
-        saved = os.path.join(args.policy, "config.json")
-        own = runs.read_json(saved).get("config", {}).get("recipe") if os.path.exists(saved) else None
-        trials = getattr(recipes.evaluate_config(args.recipe or own or "paper"), f"{args.mode}_trials")
+        own = runs.recipe_of(args.policy) or "paper"
+        trials = getattr(recipes.evaluate_config(args.recipe or own), f"{args.mode}_trials")
     result = run.evaluate_policy(args.policy, args.mode, trials, args.seed, args.data, args.targets, args.obstacle,
                                  args.export, args.precision, args.dream_replay, args.json, args.plot,
                                  model=args.model, progress=not args.quiet)

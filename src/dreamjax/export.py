@@ -68,7 +68,7 @@ def export(policy_run: str, out: str, model_run: str | None = None) -> dict:
     if not out.endswith(".npz"):
         raise ValueError(f"--out must end in .npz, got {out!r}")
     learned_in = run.model_path(policy_run, model_run)  # refuses a model other than the one it was learned in
-    cfg, model, mparams, _, actor = run.load_policy(policy_run, learned_in)
+    cfg, model, mparams, _, actor = run.load_policy_at(policy_run, learned_in)
     if actor is None:
         raise StageError(f"{policy_run}: the {cfg.algo!r} policy has no network to export")
     mcfg = model.cfg

@@ -19,11 +19,10 @@ success rates.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 
-from dreamjax import data, draw, recipes
+from dreamjax import data, draw, recipes, runs
 
 ROBOT_TRIALS = 5  # online trials driven through the exported weights (dreamjax.robot)
 DREAM_STEPS = 10  # steps of the dream strip
@@ -58,17 +57,12 @@ def _say(progress: bool, text: str) -> None:
         print(text, flush=True)
 
 
-def _read(path: str) -> dict:
-    with open(path) as f:
-        return json.load(f)
-
-
 def _finished_model(run: str) -> bool:
     state, cfg = os.path.join(run, "state.json"), os.path.join(run, "config.json")
     if not (os.path.exists(state) and os.path.exists(cfg)):
         return False
-    c = _read(cfg)["config"]["train"]
-    return _read(state)["epoch"] >= c["epochs"] + c.get("transition_epochs", 0)
+    c = runs.read_json(cfg)["config"]["train"]
+    return runs.read_json(state)["epoch"] >= c["epochs"] + c.get("transition_epochs", 0)
 
 
 def _evaluation(policy_run: str, mode: str, trials: int, seed: int, progress: bool, json_path: str, **kw) -> dict:
@@ -76,7 +70,7 @@ def _evaluation(policy_run: str, mode: str, trials: int, seed: int, progress: bo
     from dreamjax.evaluate import run as erun
 
     if os.path.exists(json_path):
-        old = _read(json_path)
+        old = runs.read_json(json_path)
         if old.get("trials") == trials and old.get("seed") == seed:
             return {**old, "written": [json_path, os.path.splitext(json_path)[0] + ".png"]}
     return erun.evaluate_policy(policy_run, mode, trials, seed, json_path=json_path, progress=progress, **kw)
@@ -93,7 +87,7 @@ def quickstart(out: str, recipe: str = "quick", seed: int = 0, progress: bool = 
     ecfg = recipes.evaluate_config(recipe)
     p = paths(out)
     if os.path.exists(p.summary):
-        earlier = _read(p.summary)
+        earlier = runs.read_json(p.summary)
         if (earlier.get("recipe"), earlier.get("seed")) != (recipe, seed):
             raise ValueError(f"{out} holds a quickstart with --recipe {earlier.get('recipe')} --seed "
                              f"{earlier.get('seed')}; choose another --out for --recipe {recipe} --seed {seed}")

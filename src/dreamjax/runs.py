@@ -30,6 +30,15 @@ def read_json(path: str):
         return json.load(f)
 
 
+def recipe_of(folder: str) -> str | None:
+    """The recipe a run folder's config.json records ('paper' where it records none: its
+    fields are then the defaults), or None where ``folder`` holds no config.json."""
+    path = os.path.join(folder, "config.json")
+    if not os.path.exists(path):
+        return None
+    return read_json(path).get("config", {}).get("recipe") or "paper"
+
+
 def tree_shapes(tree) -> dict:
     """Flat ``{'encoder/conv_0/kernel': shape}`` of a pytree of arrays."""
     flat = jax.tree_util.tree_flatten_with_path(tree)[0]

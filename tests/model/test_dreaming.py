@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from dreamjax.rng import make_key
-from dreamjax.model.dreaming import DreamingModel, ModelConfig, decoder_plan, encoder_plan, param_shapes
+from dreamjax.model.dreaming import DreamingModel, ModelConfig, decoder_plan, encoder_plan
+from dreamjax.runs import tree_shapes
 
 SMALL_F = (32, 32, 16)  # F's widths in the small test models (quick to compile)
 
@@ -55,7 +56,7 @@ def conv():
 
 def test_every_layer_shape_and_the_parameter_count(conv):
     _, params = conv
-    shapes = param_shapes(params)
+    shapes = tree_shapes(params)
     expected = {}
     for name, (k, b) in APPENDIX_A.items():
         expected[name + "/kernel"], expected[name + "/bias"] = k, (b,)
@@ -104,7 +105,7 @@ def test_linear_variant_has_a_vector_state():
     mu, image, nxt, _ = forward(model, params, jnp.zeros((2, 64, 64, 3), jnp.uint8), jnp.zeros((2, 3)))
     assert mu.shape == nxt.shape == (2, 32)
     assert image.shape == (2, 64, 64, 3)
-    assert param_shapes(params)["encoder/mu/kernel"] == (2 * 2 * 16, 32)
+    assert tree_shapes(params)["encoder/mu/kernel"] == (2 * 2 * 16, 32)
 
 
 def test_tsd_has_one_decoder_per_target():
@@ -112,7 +113,7 @@ def test_tsd_has_one_decoder_per_target():
                       transition_channels=SMALL_F)
     model = DreamingModel(cfg)
     params = model.init(make_key(0))
-    assert param_shapes(params)["decoder/deconv_3/kernel"] == (3, 4, 4, 4, 3)
+    assert tree_shapes(params)["decoder/deconv_3/kernel"] == (3, 4, 4, 4, 3)
     s = jax.random.normal(make_key(1), (2, 2, 2, 8))
     groups = jax.random.normal(make_key(2), (2, 3, 2, 2, 8))  # group 0 -> decoder 2, group 1 -> decoder 0
     every, one, out, by_hand = jax.jit(lambda p: (
@@ -130,7 +131,7 @@ def test_tsd_has_one_decoder_per_target():
 @pytest.mark.parametrize("rep, fc_shape", [("linear", (128, 32)), ("spatial", None), ("conv", None)])
 def test_action_representation_ablation(rep, fc_shape):
     model = DreamingModel(ModelConfig(action_rep=rep, state_channels=8))
-    shapes = param_shapes(model.init(make_key(0)))
+    shapes = tree_shapes(model.init(make_key(0)))
     assert ("transition/action_conv_0/kernel" in shapes) == (rep == "conv")
     assert shapes.get("transition/action_fc_2/kernel") == fc_shape
     in_ch = shapes["transition/conv_0/kernel"][2]
@@ -195,7 +196,7 @@ def test_a_residual_transition_adds_F_to_the_state(variant):
                       decoder_channels=(8, 8, 4, 3), transition_channels=SMALL_F)
     plain, res = DreamingModel(cfg), DreamingModel(dataclasses.replace(cfg, transition_residual=True))
     p = plain.init(make_key(0))
-    assert param_shapes(res.init(make_key(0))) == param_shapes(p)  # the same parameters
+    assert tree_shapes(res.init(make_key(0))) == tree_shapes(p)  # the same parameters
     s = jax.random.normal(make_key(1), (4, *cfg.state_shape()))
     a = jnp.array([[10.0, 5.0, -3.0], [0.0, 20.0, 0.0], [-30.0, 0.0, 30.0], [3.0, 12.0, 1.0]])
     np.testing.assert_allclose(jax.jit(res.step)(p, s, a), s + jax.jit(plain.step)(p, s, a), rtol=1e-5, atol=1e-5)
@@ -209,7 +210,7 @@ def test_a_pose_input_transition_sees_only_the_pose_change(variant):
                       decoder_channels=(8, 8, 4, 3), transition_channels=SMALL_F)
     raw, pose = DreamingModel(cfg), DreamingModel(dataclasses.replace(cfg, action_input="pose"))
     p = raw.init(make_key(0))
-    assert param_shapes(pose.init(make_key(0))) == param_shapes(p)
+    assert tree_shapes(pose.init(make_key(0))) == tree_shapes(p)
     s = jax.random.normal(make_key(1), (1, *cfg.state_shape())).repeat(3, axis=0)
     still = jnp.array([[0.0, 0.0, 0.0], [30.0, 0.0, -30.0], [-12.0, 0.0, 12.0]])  # three ways of not moving
     np.testing.assert_allclose(jax.jit(pose.step)(p, s, still)[1:], jax.jit(pose.step)(p, s, still)[:1].repeat(2, 0),
@@ -224,7 +225,7 @@ def test_anti_alias_keeps_the_parameters_and_smooths_a_one_pixel_shift():
                  transition_channels=SMALL_F)
     plain, blurred = DreamingModel(ModelConfig(**small)), DreamingModel(ModelConfig(anti_alias=True, **small))
     params = plain.init(make_key(5))
-    assert param_shapes(blurred.init(make_key(5))) == param_shapes(params)
+    assert tree_shapes(blurred.init(make_key(5))) == tree_shapes(params)
     # a fine random texture and the same texture one pixel to the right
     img = jax.random.randint(make_key(6), (4, 64, 65, 3), 0, 256).astype(jnp.uint8)
     a, b = img[:, :, :64], img[:, :, 1:]

@@ -58,7 +58,7 @@ from dreamjax import config as C
 from dreamjax import data, runs
 from dreamjax.dream import augment, losses
 from dreamjax.model import pretrained
-from dreamjax.model.dreaming import TARGET_SCALE_M, DreamingModel, ModelConfig, occupancy_images, param_shapes
+from dreamjax.model.dreaming import TARGET_SCALE_M, DreamingModel, ModelConfig, occupancy_images
 from dreamjax import geometry
 
 
@@ -356,7 +356,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
     else:
         os.makedirs(run, exist_ok=True)
         data.write_json(os.path.join(run, "config.json"), {
-            "config": C.to_dict(cfg), "param_shapes": {k: list(v) for k, v in param_shapes(params).items()},
+            "config": C.to_dict(cfg), "param_shapes": {k: list(v) for k, v in runs.tree_shapes(params).items()},
             "pos_weight": pos_weight, "train_episodes": train_rec.episodes.tolist(),
             "val_episodes": val_rec.episodes.tolist()})
 

@@ -29,7 +29,7 @@ def evaluate_policy(policy_run: str, mode: str = "offline", trials: int = 500, s
     if trials < 1:
         raise ValueError(f"--trials must be >= 1, got {trials}")
     mrun = run.model_path(policy_run, model)
-    cfg, model, mparams, policy, pparams = run.load_policy(policy_run, mrun)
+    cfg, model, mparams, policy, pparams = run.load_policy_at(policy_run, mrun)
     mcfg = model.cfg
     if mode == "offline":
         if targets or obstacle or export or precision != "float32" or dream_replay:

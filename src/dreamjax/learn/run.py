@@ -293,6 +293,12 @@ def load_policy(run: str, model: str | None = None):
     """``(cfg, model, mparams, policy, policy_params)`` of a learn run folder, where
     ``policy(policy_params, key, s) -> (actions, u)`` acts deterministically; the model
     is found and checked by :func:`model_path` (``model``: a folder to use instead)."""
+    return load_policy_at(run, model_path(run, model))
+
+
+def load_policy_at(run: str, model_dir: str):
+    """:func:`load_policy` with its model at ``model_dir``, a folder that
+    :func:`model_path` returned (it is not checked again)."""
     cfg_path, state_path = _policy_files(run)
     try:
         saved = runs.read_json(cfg_path)
@@ -300,7 +306,7 @@ def load_policy(run: str, model: str | None = None):
         st = runs.read_json(state_path)
     except (ValueError, KeyError, TypeError) as e:
         raise LearnError(f"{run}: unreadable run files ({e})") from None
-    model, mparams, mcfg = train.load_run(model_path(run, model))
+    model, mparams, mcfg = train.load_run(model_dir)
     if cfg.algo == "constant":
         return cfg, model, mparams, constant_forward, None
     if cfg.algo == "mpc":

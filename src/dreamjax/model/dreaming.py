@@ -469,10 +469,3 @@ class DreamingModel:
     def goal_prob(self, params, s):
         """H(s): the goal probability (B,)."""
         return jax.nn.sigmoid(self.goal_logit(params, s))
-
-
-def param_shapes(params) -> dict:
-    """Flat ``{'encoder/conv_0/kernel': shape}`` of a params pytree (for fingerprints)."""
-    flat = jax.tree_util.tree_flatten_with_path(params)[0]
-    return {"/".join(str(getattr(k, "key", k)) for k in path): tuple(int(d) for d in leaf.shape)
-            for path, leaf in flat}

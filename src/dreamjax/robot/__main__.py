@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import os
 import subprocess
 import sys
-import tempfile
 import time
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
@@ -60,44 +60,43 @@ def frames_from(args):
 
 
 def dry_run(policy, args) -> int:
-    """One CSV row per frame, to standard output or to ``--out``, which is written beside
-    itself and renamed into place at the end: a run that fails part-way leaves an
-    earlier file of that name as it was."""
+    """One CSV row per frame, to standard output or to ``--out``, which is written
+    atomically (``data.atomic_write``): a run that fails part-way leaves an earlier
+    file of that name as it was."""
+    from dreamjax.data import atomic_write
+
     rng = None
     if args.sample:
         import numpy as np
 
         rng = np.random.default_rng(args.seed)
-    if args.out:
-        folder = os.path.dirname(os.path.abspath(args.out))
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(args.out), suffix=".partial")
-        mask = os.umask(0)
-        os.umask(mask)
-        os.fchmod(fd, 0o666 & ~mask)
-        out = os.fdopen(fd, "w", newline="")
-    else:
-        out, tmp = sys.stdout, None
-    n = 0
-    try:
+
+    def rows(out) -> int:
         w = csv.writer(out)
         w.writerow(["frame", "d_alpha_deg", "d_v_cm", "d_omega_deg", "goal_prob", "goal"])
+        n = 0
         for name, img in frames_from(args):
             a, g = policy.act(img, rgb=False, sample=args.sample, rng=rng)
             w.writerow([name, f"{a[0]:.4f}", f"{a[1]:.4f}", f"{a[2]:.4f}", f"{g:.4f}", int(g > policy.goal_threshold)])
             n += 1
             if args.max_frames and n >= args.max_frames:
                 break
-        if tmp:
-            out.close()
-            os.replace(tmp, args.out)
-    except BaseException:
-        if tmp:
-            out.close()
-            os.unlink(tmp)
-        raise
-    if args.out:
-        print(f"wrote {n} rows to {args.out}", file=sys.stderr)
-    return n
+        return n
+
+    if not args.out:
+        return rows(sys.stdout)
+    count = []
+
+    def write(f):
+        text = io.TextIOWrapper(f, newline="", encoding="utf-8", write_through=True)
+        try:
+            count.append(rows(text))
+        finally:
+            text.detach()  # the binary file stays open for atomic_write to sync and rename
+
+    atomic_write(args.out, write)
+    print(f"wrote {count[0]} rows to {args.out}", file=sys.stderr)
+    return count[0]
 
 
 def bench(policy, frames: int) -> float:
