@@ -12,7 +12,7 @@ from dreamjax import actions as A
 from dreamjax import config as C
 from dreamjax import runs
 from dreamjax.dream import augment, losses, train
-from dreamjax.model.dreaming import DreamingModel, ModelConfig, param_shapes
+from dreamjax.model.dreaming import DreamingModel, ModelConfig
 from dreamjax.rng import make_key
 
 from tests.conftest import tiny_train_cfg as tiny_cfg
@@ -36,7 +36,7 @@ def test_run_folder_holds_config_metrics_and_checkpoints(trained):
         assert np.isfinite(metrics[-1]["train"][key]) and np.isfinite(metrics[-1]["val"][key])
     assert json.load(open(os.path.join(trained, "state.json")))["checkpoint"] == "checkpoints/epoch_0002"
     model, params, _ = train.load_run(trained)
-    assert param_shapes(params)["encoder/mu/kernel"] == (1, 1, 8, 8)
+    assert runs.tree_shapes(params)["encoder/mu/kernel"] == (1, 1, 8, 8)
 
 
 def test_loss_falls_on_a_tiny_recording(tiny_recording, tmp_path):
@@ -423,7 +423,7 @@ def test_target_head_is_trained_on_encoded_and_dreamed_states(tiny_recording, he
     model, params, saved, epochs = head_run
     assert params["target_head"]["fc"]["kernel"].shape == (8 * 2 * 2, 3)
     no_view = DreamingModel(dataclasses.replace(saved.model, target_view=False))
-    assert param_shapes(jax.eval_shape(no_view.init, make_key(0)))["target_head/fc/kernel"] == (8 * 2 * 2, 2)
+    assert runs.tree_shapes(jax.eval_shape(no_view.init, make_key(0)))["target_head/fc/kernel"] == (8 * 2 * 2, 2)
     assert epochs[1]["train"]["target_pos"] < epochs[0]["train"]["target_pos"]
 
     batch, rel, named, (mu, f1, f2, f3) = _head_window(tiny_recording, model, params, saved)

@@ -10,14 +10,13 @@ segmentation masks, the target head, an ensemble), checked once by
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Callable
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from dreamjax import actions as A
+from dreamjax import needs
+from dreamjax.needs import Need, Term
 from dreamjax.model.dreaming import DreamingModel
 
 
@@ -271,61 +270,37 @@ def transition_only(params, trained):
     return {k: v if k == "transition" else jax.lax.stop_gradient(trained[k]) for k, v in params.items()}
 
 
-# -- what each optional term needs, checked in one place ---------------------------------
-@dataclasses.dataclass(frozen=True)
-class Need:
-    """A condition an optional term needs: ``ok(cfg, rec)``, ``what`` it asks for, and
-    ``got(cfg)``, what the config has instead (None for a need of the recording, which
-    is checked only when the recording is known)."""
-
-    what: str
-    ok: Callable
-    got: Callable | None = None
-
-
+# -- what each optional term needs, checked in one place (dreamjax.needs) ---------------
 def _has_segmentation(rec) -> bool:
     return "segmentation_classes" in rec.manifest and rec.segmentation is not None
 
 
-def _VARIANT(c) -> str:
+def _variant(c, r) -> str:
     return f"model.variant={c.model.variant}"
+
 
 NEEDS = {
     "decoder": Need("a model with a decoder trained by Eq. 4 (model.variant conv, linear or tsd)",
-                    lambda c, r: c.model.has_decoder and c.model.variant != "e2c", _VARIANT),
+                    lambda c, r: c.model.has_decoder and c.model.variant != "e2c", _variant),
     "not e2c": Need("a variant other than e2c (its loss is E2C's bound)", lambda c, r: c.model.variant != "e2c",
-                    _VARIANT),
-    "not tsd": Need("a variant other than tsd", lambda c, r: c.model.variant != "tsd", _VARIANT),
+                    _variant),
+    "not tsd": Need("a variant other than tsd", lambda c, r: c.model.variant != "tsd", _variant),
     "windows": Need("multi-step windows (train.rollout_steps >= 2)", lambda c, r: c.train.rollout_steps >= 2,
-                    lambda c: f"train.rollout_steps={c.train.rollout_steps}"),
+                    lambda c, r: f"train.rollout_steps={c.train.rollout_steps}"),
     "pose input": Need("model.action_input=pose", lambda c, r: c.model.action_input == "pose",
-                       lambda c: f"model.action_input={c.model.action_input}"),
+                       lambda c, r: f"model.action_input={c.model.action_input}"),
     "target head": Need("the target head (train.target_pos_weight > 0)", lambda c, r: c.train.target_pos_weight > 0,
-                        lambda c: f"train.target_pos_weight={c.train.target_pos_weight:g}"),
+                        lambda c, r: f"train.target_pos_weight={c.train.target_pos_weight:g}"),
     "ensemble": Need("a transition ensemble (model.ensemble >= 2)", lambda c, r: c.model.ensemble >= 2,
-                     lambda c: f"model.ensemble={c.model.ensemble}"),
+                     lambda c, r: f"model.ensemble={c.model.ensemble}"),
     "fixed view": Need("no target head (train.shift moves the view but not P's target positions)",
                        lambda c, r: c.train.target_pos_weight == 0,
-                       lambda c: f"train.target_pos_weight={c.train.target_pos_weight:g}"),
+                       lambda c, r: f"train.target_pos_weight={c.train.target_pos_weight:g}"),
     "poses": Need("every frame's pose and target position (the recording's fields 'poses' and 'target_xy')",
-                  lambda c, r: r.poses is not None and bool(np.isfinite(r.target_xy).all())),
+                  lambda c, r: r.poses is not None and bool(np.isfinite(r.target_xy).all()), later=True),
     "segmentation": Need("segmentation masks (record with `collect --segmentation`)",
-                         lambda c, r: _has_segmentation(r)),
+                         lambda c, r: _has_segmentation(r), later=True),
 }
-
-
-@dataclasses.dataclass(frozen=True)
-class Term:
-    """An optional part of the loss: the config ``field`` that turns it on (``on`` of its
-    value: by default any value but 0 or false) and the :data:`NEEDS` it needs."""
-
-    field: str
-    needs: tuple[str, ...]
-    on: Callable = bool
-
-    def active(self, cfg) -> bool:
-        return bool(self.on(_value(cfg, self.field)))
-
 
 TERMS = (
     Term("train.target_weight", ("decoder", "segmentation")),
@@ -344,22 +319,4 @@ TERMS = (
 def check_needs(cfg, rec=None) -> None:
     """Raise ``ValueError`` naming the first active term's field and the need it lacks.
     ``cfg`` a DreamConfig; ``rec`` the recording (None: the config's own needs only)."""
-    for term in TERMS:
-        if not term.active(cfg):
-            continue
-        for name in term.needs:
-            need = NEEDS[name]
-            if need.got is None and rec is None:
-                continue
-            if not need.ok(cfg, rec):
-                value = _value(cfg, term.field)
-                value = str(value).lower() if isinstance(value, bool) else f"{value:g}"
-                where, got = ("", f"; got {need.got(cfg)}") if need.got else (f"{rec.root}: ", "")
-                raise ValueError(f"{where}{term.field}={value} needs {need.what}{got}")
-
-
-def _value(cfg, field: str):
-    """The value of the dotted ``field`` of ``cfg``."""
-    for part in field.split("."):
-        cfg = getattr(cfg, part)
-    return cfg
+    needs.check(cfg, TERMS, NEEDS, rec, rec.root if rec is not None else "")

@@ -16,7 +16,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from dreamjax import needs
 from dreamjax.dream import rollout as R
+from dreamjax.needs import Need, Term
 from dreamjax.learn import policy as P
 
 ALGOS = ("reinforce", "actor-critic", "cmaes", "mpc", "constant")
@@ -68,45 +70,33 @@ class MPCConfig:
 
 
 # What each optional reward term of the learners (or start rule) needs: the task, the
-# starts, and of the dreaming model an ensemble or the target head's in-view output.
-# (need, what it asks for, ok(learn config, model config or None), what the config has)
+# starts, and of the dreaming model (its DreamConfig, known later) an ensemble or the
+# target head's in-view output (dreamjax.needs).
 REWARD_NEEDS = {
-    "approach": ("the approach task (it reads the target or the goal)", lambda c, m: c.task == "approach",
-                 lambda c, m: f"task={c.task}"),
-    "real starts": ("real starts (starts real or combined)", lambda c, m: c.starts != "random",
-                    lambda c, m: f"starts={c.starts}"),
-    "ensemble": ("a transition ensemble (train the model with --set model.ensemble=5)",
-                 lambda c, m: m.model.ensemble >= 2, lambda c, m: f"model.ensemble={m.model.ensemble}"),
-    "in-view head": ("the target head's in-view output (train the model with --set train.target_pos_weight=3000 "
-                     "train.target_view_weight=100)", lambda c, m: m.model.target_view,
-                     lambda c, m: "a model without it"),
+    "approach": Need("the approach task (it reads the target or the goal)", lambda c, m: c.task == "approach",
+                     lambda c, m: f"task={c.task}"),
+    "real starts": Need("real starts (starts real or combined)", lambda c, m: c.starts != "random",
+                        lambda c, m: f"starts={c.starts}"),
+    "ensemble": Need("a transition ensemble (train the model with --set model.ensemble=5)",
+                     lambda c, m: m.model.ensemble >= 2, lambda c, m: f"model.ensemble={m.model.ensemble}", later=True),
+    "in-view head": Need("the target head's in-view output (train the model with --set train.target_pos_weight=3000 "
+                         "train.target_view_weight=100)", lambda c, m: m.model.target_view,
+                         lambda c, m: "a model without it", later=True),
 }
-REWARD_TERMS = {  # field: its needs
-    "penalty": ("ensemble",),
-    "aim": ("approach", "in-view head"),
-    "reach": ("approach", "in-view head"),
-    "shaping": ("approach",),
-    "view_starts": ("real starts", "in-view head"),
-}
+REWARD_TERMS = (
+    Term("penalty", ("ensemble",)),
+    Term("aim", ("approach", "in-view head")),
+    Term("reach", ("approach", "in-view head")),
+    Term("shaping", ("approach",)),
+    Term("view_starts", ("real starts", "in-view head")),
+)
 
 
 def check_reward_needs(cfg, mcfg=None) -> None:
     """Raise ValueError naming the first active reward term (a field of ``cfg`` that is
     not 0 or false) whose need is unmet; needs of the model are checked when its
     config ``mcfg`` (a DreamConfig) is given."""
-    for field, needs in REWARD_TERMS.items():
-        value = getattr(cfg, field)
-        if not value:
-            continue
-        for name in needs:
-            what, ok, got = REWARD_NEEDS[name]
-            of_model = name in ("ensemble", "in-view head")
-            if of_model and mcfg is None:
-                continue
-            if not ok(cfg, mcfg):
-                value = str(value).lower() if isinstance(value, bool) else f"{value:g}"
-                where = f"{cfg.model}: " if of_model else ""
-                raise ValueError(f"{where}{field}={value} needs {what}; got {got(cfg, mcfg)}")
+    needs.check(cfg, REWARD_TERMS, REWARD_NEEDS, mcfg, cfg.model)
 
 
 @dataclasses.dataclass(frozen=True)
