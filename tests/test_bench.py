@@ -70,3 +70,20 @@ def test_a_failing_fresh_process_is_a_clear_error(monkeypatch):
                         lambda cmd, **kw: subprocess.CompletedProcess(cmd, 1, "", "MemoryError: out of memory"))
     with pytest.raises(RuntimeError, match="failed \\(1\\).*out of memory"):
         bench.step_in_fresh_process(4, 1, "conv", {"DREAMJAX_MALLOC": "system"})
+
+
+def test_bench_train_recipe_times_the_recipes_own_steps(monkeypatch):
+    """train-recipe: the joint and both transition-only steps of a recipe, and its
+    epochs' time from those rates (here the test-size approach recipe, 3-step windows)."""
+    from dreamjax import recipes
+    from tests.test_quickstart import TINY
+
+    monkeypatch.setitem(recipes.RECIPES, "tiny", TINY)
+    r = bench.bench_train_recipe("tiny", steps=1)
+    assert (r["recipe"], r["batch"], r["rollout_steps"]) == ("tiny", TINY.model["train.batch"], 3)
+    windows = 250 * 18  # 5,000 actions in 20-step episodes, 18 3-step windows each
+    assert r["steps_per_epoch"] == int(windows * (1 - TINY.model["train.val_fraction"])) // TINY.model["train.batch"]
+    for form in ("joint", "transition_from_images", "transition_from_cache"):
+        assert r[f"{form}_step_s"] > 0
+    n = r["steps_per_epoch"]
+    assert np.isclose(r["schedule_s_transition_from_cache"], n * (r["joint_step_s"] + r["transition_from_cache_step_s"]))

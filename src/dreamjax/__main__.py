@@ -210,6 +210,16 @@ def cmd_bench(args):
         print(f"  {r['flops_per_pair'] / 1e6:.0f} MFLOP per pair (XLA's count); large float32 matmul here: "
               f"{r['matmul_flops_per_s'] / 1e9:.0f} GFLOP/s; the step reaches {100 * r['roofline_fraction']:.0f}% "
               f"of it; the schedule at that roofline: {r['roofline_schedule_s'] / 60:.1f} min")
+    if args.what == "train-recipe":
+        r = bench.bench_train_recipe(args.recipe or "approach", steps=args.steps or 5)
+        print(f"train-model steps of the {r['recipe']} recipe (batch {r['batch']}, {r['rollout_steps']}-step windows):")
+        print(f"  joint step {r['joint_step_s'] * 1000:.0f} ms; transition-only step from the images "
+              f"{r['transition_from_images_step_s'] * 1000:.0f} ms, from cached posteriors "
+              f"{r['transition_from_cache_step_s'] * 1000:.0f} ms "
+              f"({r['transition_from_images_step_s'] / r['transition_from_cache_step_s']:.2f}x faster)")
+        print(f"  its epochs on 5,000 actions ({r['steps_per_epoch']} steps each): "
+              f"{r['schedule_s_transition_from_cache'] / 60:.1f} min "
+              f"({r['schedule_s_transition_from_images'] / 60:.1f} min with the transition-only steps from the images)")
     if args.what == "rollout":
         r = bench.bench_rollout(batch=args.batch or 256, steps=args.steps or 30, big_batch=args.big_batch,
                                 cmaes_generation=not args.no_cmaes)
@@ -398,7 +408,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)",
                        description="Benchmarks; each compares forms measured in the same process.")
-    p.add_argument("what", choices=["train-model", "rollout"])
+    p.add_argument("what", choices=["train-model", "train-recipe", "rollout"])
+    p.add_argument("--recipe", help="train-recipe: the recipe whose steps to time (approach)")
     p.add_argument("--batch", type=int, help="train-model: 64; rollout: 256 trajectories")
     p.add_argument("--steps", type=int, help="train-model: timed steps (5); rollout: horizon (30)")
     p.add_argument("--big-batch", type=int, default=4096, help="rollout: the second, large batch")

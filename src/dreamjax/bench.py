@@ -6,6 +6,13 @@ measured in the same process, and the roofline fraction: useful FLOPs per transi
 (from the layer sizes, :func:`transition_flops`) x transitions/s / matmul FLOP/s;
 plus the time of one CMA-ES generation (population x trajectories x horizon).
 
+``train-recipe``: a recipe's own training steps (its batch, windows, masks and
+heads; default the ``approach`` recipe) on random windows, side by side: the joint
+step, the transition-only step from the images (the encoder and decoder passes
+included) and from cached posteriors (``losses.transition_only_loss``, what
+``train-model`` runs in those epochs), and the time of the recipe's epochs at these
+rates for a 5,000-action recording of 20-step episodes.
+
 ``train-model``: examples (pairs) per second of one jitted training step of the
 dreaming model (Eq. 4 with Adam), in the matmul forms of ``model/layers.py`` and in
 the plain ``lax.conv`` forms, in the same process on the same random batch; plus
@@ -34,7 +41,7 @@ import numpy as np
 from dreamjax import data, memory
 from dreamjax.rng import make_key
 from dreamjax.dream import rollout as R
-from dreamjax.dream import train
+from dreamjax.dream import losses, train
 from dreamjax.model.dreaming import DreamingModel, ModelConfig
 
 
@@ -44,7 +51,7 @@ def time_train_step(model_cfg: ModelConfig, batch_size: int, steps: int, seed: i
     tc = train.TrainConfig(batch=batch_size)
     model = DreamingModel(model_cfg)
     optimizer, _ = train.make_optimizer(tc, steps_per_epoch=100)
-    step, _ = train.make_steps(model, tc, optimizer)
+    step = train.make_steps(model, tc, optimizer).train
     rng = np.random.default_rng(seed)
     s = model_cfg.image_size
     batch = data.Batch(image=rng.integers(0, 256, (batch_size, s, s, 3), dtype=np.uint8),
@@ -100,6 +107,61 @@ def bench_train_model(batch: int = 64, steps: int = 5, variant: str = "conv", pl
         system_s = step_in_fresh_process(batch, steps, variant, {memory.OPT_OUT: "system"})
         out.update({"system_malloc_step_s": system_s, "system_malloc_pairs_per_s": batch / system_s,
                     "malloc_speedup": system_s / fast_s})
+    return out
+
+
+def recipe_windows(cfg, rng) -> tuple:
+    """Random uint8 k-step windows (a :class:`data.Batch`) and P's labels (or None) in
+    the shapes a recipe's ``train-model`` steps take: a mask channel with
+    ``train.target_weight``, labels with ``train.target_pos_weight``."""
+    b, k, s = cfg.train.batch, cfg.train.rollout_steps, cfg.model.image_size
+    c = 4 if cfg.train.target_weight else 3
+    img = lambda *n: rng.integers(0, 256, (*n, s, s, c), dtype=np.uint8)
+    act = lambda *n: rng.uniform([-30, 0, -30], [30, 20, 30], (*n, 3)).astype(np.float32)
+    more = dict(more_actions=act(b, k - 1), more_images=img(b, k - 1),
+                more_goals=rng.uniform(size=(b, k - 1)) < 0.1) if k > 1 else {}
+    batch = data.Batch(image=img(b), action=act(b), next_image=img(b), next_goal=rng.uniform(size=b) < 0.1, **more)
+    rel = rng.uniform(size=(b, k + 1, 3)).astype(np.float32) if cfg.train.target_pos_weight else None
+    return batch, rel
+
+
+def bench_train_recipe(name: str = "approach", steps: int = 5, episode_steps: int = 20, actions: int = 5000) -> dict:
+    """Seconds per step of recipe ``name``'s joint step, its transition-only step from
+    the images, and from cached posteriors (medians of ``steps`` after a compile), and
+    its epochs' time at those rates on ``actions`` actions in episodes of ``episode_steps``."""
+    from dreamjax import recipes
+
+    cfg = recipes.model_config(name, data="")
+    tc = cfg.train
+    model_cfg = dataclasses.replace(cfg.model, target_head=tc.target_pos_weight > 0,
+                                    target_view=tc.target_pos_weight > 0 and tc.target_view_weight > 0)
+    model = DreamingModel(model_cfg)
+    optimizer, _ = train.make_optimizer(tc, steps_per_epoch=100)
+    fns = train.make_steps(model, tc, optimizer)
+    batch, rel = recipe_windows(dataclasses.replace(cfg, model=model_cfg), np.random.default_rng(0))
+    params = model.init(make_key(0))
+    opt_state = optimizer.init(params)
+    cache = lambda x: losses.encode_frames(model, params, x.reshape(-1, *x.shape[-3:])).reshape(
+        *x.shape[:-3], *model_cfg.state_shape()[:-1], -1)
+    states = batch._replace(**{f: cache(getattr(batch, f)) for f in data.IMAGE_FIELDS if getattr(batch, f) is not None})
+    forms = {"joint": lambda k: fns.train(params, opt_state, k, batch, 1.0, 0, None, rel),
+             "transition_from_images": lambda k: fns.train(params, opt_state, k, batch, 1.0, 0, None, rel, frozen=True),
+             "transition_from_cache": lambda k: fns.transition(params, opt_state, k, states, 1.0, None)}
+    out = {"recipe": name, "batch": tc.batch, "rollout_steps": tc.rollout_steps}
+    for form, fn in forms.items():
+        jax.block_until_ready(fn(make_key(0)))
+        times = []
+        for i in range(steps):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(make_key(i)))
+            times.append(time.perf_counter() - t0)
+        out[f"{form}_step_s"] = float(np.median(times))
+    windows = actions // episode_steps * (episode_steps - tc.rollout_steps + 1)
+    per_epoch = int(windows * (1 - tc.val_fraction)) // tc.batch
+    out["steps_per_epoch"] = per_epoch
+    for form in ("transition_from_images", "transition_from_cache"):
+        out[f"schedule_s_{form}"] = per_epoch * (tc.epochs * out["joint_step_s"]
+                                                 + tc.transition_epochs * out[f"{form}_step_s"])
     return out
 
 

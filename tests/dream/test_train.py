@@ -327,6 +327,35 @@ def test_the_transition_epochs_fit_the_states_alone(trained, tiny_recording):
     assert float(named["future_recon"]) > 0 and float(named["goal"]) > 0  # in the joint loss, not in these
 
 
+
+def test_transition_epochs_from_cached_posteriors_match_the_joint_loss(trained, tiny_recording):
+    """The transition-only epochs step from each frame's posterior encoded once: the
+    same state terms, with the same sampled state, and the same gradient for the
+    transition as the joint loss computed from the images."""
+    model, params, saved = train.load_run(trained)
+    rec = train.data.load(tiny_recording)
+    idx = rec.window_pairs(3)[:4]
+    tc = dataclasses.replace(saved.train, rollout_steps=3, still_weight=2.0, future_weight=0.25)
+    cached = dataclasses.replace(rec, images=losses.encode_frames(model, params, rec.images, chunk=5))
+    key = make_key(3)
+
+    def from_images(p):
+        return losses.state_terms(tc, losses.joint_loss(model, tc, {**params, "transition": p}, key,
+                                                        rec.pairs(idx, 3), 2.0)[1])
+
+    def from_cache(p):
+        return losses.transition_only_loss(model, tc, {**params, "transition": p}, key, cached.pairs(idx, 3), 2.0)[0]
+
+    want, got = jax.value_and_grad(from_images)(params["transition"]), jax.value_and_grad(from_cache)(
+        params["transition"])
+    np.testing.assert_allclose(got[0], want[0], rtol=1e-5)
+    for g, w in zip(jax.tree_util.tree_leaves(got[1]), jax.tree_util.tree_leaves(want[1])):
+        np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-6)
+    named = losses.transition_only_loss(model, tc, params, key, cached.pairs(idx, 3), 2.0)[1]
+    assert set(named) == {"loss", "state", "still", "rollout_state", "rollout_goal"}
+    assert train.caches_states(saved) and not train.caches_states(
+        dataclasses.replace(saved, train=dataclasses.replace(saved.train, mirror=True)))
+
 def test_target_weight_counts_target_pixels_more(seg_recording, tmp_path):
     """train.target_weight: a fourth image channel marks the target's pixels (from the
     segmentation masks); they weigh 1 + w in both reconstruction terms, and the

@@ -73,7 +73,8 @@ def rollout_terms(model: DreamingModel, params, f, batch, pos_weight, shape: boo
         return f, (member_state_loss(f, target, member_w),
                    member_goal_loss(model, params, f, label, pos_weight, shape, member_w), pos)
 
-    _, (state, goal, pos) = jax.lax.scan(step, f, tuple(jnp.swapaxes(v, 0, 1) for v in (a_more, targets, g_more, rel)))
+    xs = tuple(jnp.swapaxes(v, 0, 1) for v in (a_more, targets, g_more, rel))
+    _, (state, goal, pos) = jax.lax.scan(step, f, xs, unroll=True)  # unrolled: one gradient sum per weight
     return state.mean(), goal.mean(), jax.tree_util.tree_map(jnp.mean, pos)
 
 
@@ -162,17 +163,17 @@ def joint_loss(model: DreamingModel, tc, params, key, batch, pos_weight, target=
     if tc.stop_grad_target:
         mu1 = sg(mu1)
     if model.cfg.variant == "e2c":
-        s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
-        return e2c_loss(model, tc, params, batch, (x_t, x_t1), (mu, log_var, s), pos_weight)
+        posterior = (mu, log_var, sample(mu, log_var, key))
+        return e2c_loss(model, tc, params, batch, (x_t, x_t1), posterior, pos_weight)
     if not model.cfg.has_decoder:  # standard_reward, imagenet, occupancy
         fk = model.step_members(params, model.tile(sg(mu)), a_t)
         state = member_state_loss(fk, sg(mu1), member_w)
         goal = _weighted_bce(model.goal_logit(params, mu1), g_t1, pos_weight) + \
             member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
         named = {"state": state, "goal": goal}
-        s = s_f = mu
+        s_f = mu
     else:
-        s = mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
+        s = sample(mu, log_var, key)
         s_f = s if tc.future_trains_encoder else sg(s)  # the state the transition's terms start from
         fk = model.step_members(params, model.tile(s_f), a_t)
         f = fk.mean(axis=0)  # the ensemble's prediction (the single f for ensemble 1)
@@ -188,17 +189,10 @@ def joint_loss(model: DreamingModel, tc, params, key, batch, pos_weight, target=
         goal = _weighted_bce(model.goal_logit(params, sg(mu1)), g_t1, pos_weight) + \
             member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
         named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
-    if tc.still_weight:
-        named["still"] = still_loss(model, params, s, member_w)
     targets = open_loop_targets(model, params, batch) if batch.more_images is not None else None
-    if tc.compose_weight:  # check_needs ensures the multi-step windows
-        named["compose"] = compose_loss(model, params, s_f, a_t, batch.more_actions[:, 0], targets[:, 0],
-                                         member_w)
-    rollout_pos = (0.0, 0.0)
-    if targets is not None:
-        named["rollout_state"], named["rollout_goal"], rollout_pos = rollout_terms(
-            model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w,
-            None if rel is None else rel[:, 2:], targets)
+    more, rollout_pos = further_terms(model, tc, params, s_f, fk, targets, batch, pos_weight, member_w,
+                                      None if rel is None else rel[:, 2:])
+    named.update(more)
     if rel is not None:
         parts = (member_target_loss(model, params, mu[None], rel[:, 0]),
                  member_target_loss(model, params, fk, rel[:, 1], member_w), rollout_pos)
@@ -206,6 +200,62 @@ def joint_loss(model: DreamingModel, tc, params, key, batch, pos_weight, target=
         if model.cfg.target_view:
             named["target_view"] = sum(p[1] for p in parts)
     loss = weighted_sum(tc, named)
+    return loss, {"loss": loss, **named}
+
+
+def sample(mu, log_var, key):
+    """s = mu + sigma * eps, eps ~ N(0, I), sigma = exp(log_var / 2): the state sampled from
+    the encoder's posterior (Eq. 1, the reparameterisation trick)."""
+    return mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
+
+
+def further_terms(model: DreamingModel, tc, params, s_f, fk, targets, batch, pos_weight, member_w=None,
+                  rel_more=None):
+    """The terms of the transition's predictions beyond the first step's: ``still``
+    (f(s_f, 0) = s_f), ``compose`` (two steps as one), and with k-step windows the
+    open-loop ``rollout_state`` and ``rollout_goal`` from the first predictions fk
+    (K, B, *state). ``targets``: Enc(I_t+2..t+k) (B, k-1, *state) or None. Returns
+    (named terms, the rollout's target-head losses (:func:`rollout_terms`))."""
+    named = {}
+    if tc.still_weight:
+        named["still"] = still_loss(model, params, s_f, member_w)
+    if tc.compose_weight:  # check_needs ensures the multi-step windows
+        named["compose"] = compose_loss(model, params, s_f, batch.action, batch.more_actions[:, 0], targets[:, 0],
+                                         member_w)
+    rollout_pos = (0.0, 0.0)
+    if targets is not None:
+        named["rollout_state"], named["rollout_goal"], rollout_pos = rollout_terms(
+            model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w, rel_more, targets)
+    return named, rollout_pos
+
+
+def split_cached(states):
+    """Cached encodings (..., 2C) ([mu | log_var], :func:`encode_frames`) -> (mu, log_var)."""
+    c = states.shape[-1] // 2
+    return states[..., :c], states[..., c:]
+
+
+def encode_frames(model: DreamingModel, params, images, chunk: int = 256):
+    """Every frame's posterior, for the transition-only epochs, whose encoder is frozen:
+    uint8 images (N, S, S, 3 or 4) -> float32 [mu | log_var] (N, *state[:-1], 2C), as
+    numpy, encoded ``chunk`` frames at a time."""
+    enc = jax.jit(lambda p, x: jnp.concatenate(model.encode(p, split_mask(x, 0.0)[0]), axis=-1))
+    return np.concatenate([np.asarray(enc(params, images[i : i + chunk])) for i in range(0, len(images), chunk)])
+
+
+def transition_only_loss(model: DreamingModel, tc, params, key, states, pos_weight, member_w=None):
+    """The loss of the transition-only epochs (:func:`state_terms`) from the frozen
+    encoder's cached posteriors: ``states`` a :class:`data.Batch` whose image fields hold
+    [mu | log_var] of each frame (:func:`encode_frames`) in place of the images. The same
+    terms, with the same sampled state, as :func:`joint_loss` on the images, without its
+    encoder and decoder passes. Returns (loss, named terms)."""
+    mu, log_var = split_cached(states.image)
+    s = sample(mu, log_var, key) if model.cfg.has_decoder else mu
+    fk = model.step_members(params, model.tile(s), states.action)
+    targets = None if states.more_images is None else split_cached(states.more_images)[0]
+    named = {"state": member_state_loss(fk, split_cached(states.next_image)[0], member_w)}
+    named.update(further_terms(model, tc, params, s, fk, targets, states, pos_weight, member_w)[0])
+    loss = state_terms(tc, named)
     return loss, {"loss": loss, **named}
 
 

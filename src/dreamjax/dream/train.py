@@ -25,7 +25,9 @@ one step in seven and, measured here, D2 0.390 against conv's 0.288).
 ``train.transition_epochs`` n > 0 (beyond the paper) adds n epochs after the joint
 ones in which only the transition (F and G) learns, the encoder, decoder, R and P held
 where the joint epochs left them (``losses.transition_only``), on the state terms alone
-(``losses.state_terms``). In the joint loss the decoded image's error and the heads' terms
+(``losses.state_terms``), stepping from each frame's posterior under the frozen encoder,
+computed once (``losses.transition_only_loss``; in these epochs the training metrics
+are those terms and ``loss`` their weighted sum). In the joint loss the decoded image's error and the heads' terms
 outweigh the state's error many times over (on ``runs/fvs_gsvpsc``'s validation pairs,
 weighted: 93 for the image, 103 and 74 for P's position and in-view terms, 12 for R's,
 against 3.3 for the one-step state), and f matched what they read, not the encoder's
@@ -46,6 +48,7 @@ import dataclasses
 import math
 import os
 import time
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -135,9 +138,27 @@ def make_optimizer(tc: TrainConfig, steps_per_epoch: int):
     return (optax.chain(optax.clip_by_global_norm(tc.clip_norm), adam) if tc.clip_norm > 0 else adam), schedule
 
 
-def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
-    """Jitted (train_step, eval_step). ``train_step(..., frozen=True)`` updates the
-    transition's parameters only (the others get neither gradient nor Adam's update)."""
+class Steps(NamedTuple):
+    """The jitted steps of :func:`make_steps`."""
+
+    train: Callable  # (params, opt_state, key, batch, pos_weight, target, member_w, rel, frozen)
+    eval: Callable  # (params, key, batch, pos_weight, target, rel) -> metrics
+    transition: Callable  # (params, opt_state, key, states, pos_weight, member_w)
+    # train and transition return (params, opt_state, metrics)
+
+
+def make_steps(model: DreamingModel, tc: TrainConfig, optimizer) -> Steps:
+    """Jitted steps. ``train(..., frozen=True)`` updates the transition's parameters only
+    (the others get neither gradient nor Adam's update); ``transition`` does the same
+    from the frozen encoder's cached posteriors (:func:`losses.transition_only_loss`),
+    without the encoder and decoder passes."""
+
+    def apply(params, opt_state, grads, frozen):
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        if frozen:
+            updates = {k: v if k == "transition" else jax.tree_util.tree_map(jnp.zeros_like, v)
+                       for k, v in updates.items()}
+        return optax.apply_updates(params, updates), opt_state
 
     def train_step(params, opt_state, key, batch, pos_weight, target, member_w=None, rel=None, frozen=False):
         if tc.mirror:
@@ -147,23 +168,35 @@ def make_steps(model: DreamingModel, tc: TrainConfig, optimizer):
 
         def loss(p):
             total, named = losses.joint_loss(model, tc, losses.transition_only(p, params) if frozen else p, key, batch,
-                                      pos_weight, target, member_w, rel)
+                                             pos_weight, target, member_w, rel)
             return (losses.state_terms(tc, named) if frozen else total), named
 
         (_, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        if frozen:
-            updates = {k: v if k == "transition" else jax.tree_util.tree_map(jnp.zeros_like, v)
-                       for k, v in updates.items()}
-        return optax.apply_updates(params, updates), opt_state, metrics
+        return (*apply(params, opt_state, grads, frozen), metrics)
+
+    def transition_step(params, opt_state, key, states, pos_weight, member_w=None):
+        def loss(p):
+            return losses.transition_only_loss(model, tc, {**params, "transition": p}, key, states, pos_weight,
+                                               member_w)
+
+        (_, metrics), grad = jax.value_and_grad(loss, has_aux=True)(params["transition"])
+        grads = {k: grad if k == "transition" else jax.tree_util.tree_map(jnp.zeros_like, v) for k, v in params.items()}
+        return (*apply(params, opt_state, grads, True), metrics)
 
     def eval_step(params, key, batch, pos_weight, target, rel=None):
         return losses.joint_loss(model, tc, params, key, batch, pos_weight, target, rel=rel)[1]
 
-    return jax.jit(train_step, static_argnames="frozen"), jax.jit(eval_step)
+    return Steps(jax.jit(train_step, static_argnames="frozen"), jax.jit(eval_step), jax.jit(transition_step))
 
 
-# -- the shell: the run folder ------------------------------------------------------
+def caches_states(cfg: DreamConfig) -> bool:
+    """Whether the transition-only epochs step from cached posteriors: the encoder is
+    frozen then, so each frame's posterior is computed once; not where the batch's
+    images change per step (``train.mirror``, ``train.shift``), for tsd's target
+    batches or for e2c's loss."""
+    return not (cfg.train.mirror or cfg.train.shift or cfg.model.variant in ("tsd", "e2c"))
+
+
 def load_run_config(run: str) -> tuple[DreamConfig, dict]:
     """(config, state.json) of a trained run folder."""
     cfg_path, state_path = os.path.join(run, "config.json"), os.path.join(run, "state.json")
@@ -331,7 +364,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
     steps_per_epoch = sum(1 for _ in _batches(train_rec, cfg, 0, drop_last=True))
     counts = jnp.asarray(bootstrap_counts(cfg, train_rec.num_pairs)) if cfg.train.bootstrap else None
     optimizer, schedule = make_optimizer(cfg.train, steps_per_epoch)
-    train_step, eval_step = make_steps(model, cfg.train, optimizer)
+    steps = make_steps(model, cfg.train, optimizer)
     key = make_key(cfg.seed)
     params = model.init(jax.random.fold_in(key, INIT_STREAM))
     opt_state = optimizer.init(params)
@@ -368,11 +401,19 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
         bar = tqdm(_batches(train_rec, cfg, epoch, drop_last=True), total=steps_per_epoch, disable=not progress,
                    desc=f"epoch {epoch + 1}/{total}" + (" (transition only)" if frozen else ""), unit="batch",
                    dynamic_ncols=True)
+        cached = None
+        if frozen and caches_states(cfg):  # the encoder is frozen from here on: encode every frame once
+            cached = dataclasses.replace(train_rec, images=losses.encode_frames(model, params, train_rec.images))
         for step, (target, idx, batch) in enumerate(bar):
             k = jax.random.fold_in(jax.random.fold_in(key, epoch), step)
             member_w = None if counts is None else counts[:, idx]
-            params_new, opt_state_new, m = train_step(params, opt_state, k, batch, pos_weight, target, member_w,
-                                                      _rel(train_rec, cfg, idx), frozen=frozen)
+            if cached is not None:
+                out = steps.transition(params, opt_state, k, cached.pairs(idx, cfg.train.rollout_steps), pos_weight,
+                                       member_w)
+            else:
+                out = steps.train(params, opt_state, k, batch, pos_weight, target, member_w,
+                                  _rel(train_rec, cfg, idx), frozen=frozen)
+            params_new, opt_state_new, m = out
             m = {name: float(v) for name, v in m.items()}
             if not math.isfinite(m["loss"]) or m["loss"] > DIVERGED * abs(first):
                 bar.close()
@@ -387,7 +428,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
             n_pairs += len(batch.action)
             bar.set_postfix({n: f"{v:.3g}" for n, v in m.items()}, refresh=False)
         train_s = time.perf_counter() - t0
-        val = [eval_step(params, jax.random.fold_in(key, 10**6 + i), b, pos_weight, t, _rel(val_rec, cfg, idx))
+        val = [steps.eval(params, jax.random.fold_in(key, 10**6 + i), b, pos_weight, t, _rel(val_rec, cfg, idx))
                for i, (t, idx, b) in enumerate(_batches(val_rec, cfg, 0, drop_last=False))] if val_rec.num_pairs else []
         entry = {"epoch": epoch + 1, "lr": float(schedule((epoch + 1) * steps_per_epoch - 1)),
                  "transition_only": frozen,
