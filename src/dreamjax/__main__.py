@@ -11,10 +11,10 @@ import sys
 
 
 def _targets(text: str) -> tuple[str, ...]:
-    """Comma-separated names or URDF paths; 'seen' and 'unseen' name the built-in sets."""
+    """Comma-separated names or URDF paths; 'seen', 'unseen' and 'unseen-wide' name the built-in sets."""
     from dreamjax.world import office
 
-    sets = {"seen": office.SEEN_TARGETS, "unseen": office.UNSEEN_TARGETS}
+    sets = {"seen": office.SEEN_TARGETS, "unseen": office.UNSEEN_TARGETS, "unseen-wide": office.WIDE_UNSEEN_TARGETS}
     names = tuple(n for t in text.split(",") if t.strip() for n in sets.get(t.strip(), (t.strip(),)))
     if not names:
         raise argparse.ArgumentTypeError("give at least one target name or URDF path")
@@ -262,7 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="default 0")
     p.add_argument("--image-size", type=int, help="frame side in pixels (default 64; 32, 128, 256 ...)")
     p.add_argument("--targets", type=_targets, default=None,
-                   help="comma-separated target names or URDF paths (default: the seven seen targets)")
+                   help="comma-separated target names or URDF paths (default: the seven seen targets); "
+                        "'unseen' and 'unseen-wide' (40 random objects) name sets never recorded")
     p.add_argument("--obstacle", action="store_true", help="a standing pipe between robot and target (Table VIII)")
     p.add_argument("--actuation-noise", type=float, help="relative actuation noise (default 0: off)")
     p.add_argument("--near-fraction", type=float,
@@ -366,7 +367,8 @@ def build_parser() -> argparse.ArgumentParser:
     _recipe_argument(p, "default: the policy's")
     p.add_argument("--data", help="offline: recording with poses (default: the model's validation episodes)")
     p.add_argument("--targets", type=_targets, default=None,
-                   help="online: 'seen' (default), 'unseen', or comma-separated names / URDF paths")
+                   help="online: 'seen' (default), 'unseen', 'unseen-wide' (40 more random objects), or "
+                        "comma-separated names / URDF paths")
     p.add_argument("--obstacle", action="store_true", help="online: the obstacle world (Table VIII)")
     p.add_argument("--export", help="online: act through this exported policy.npz (dreamjax.robot, numpy) "
                                     "instead of the JAX model")

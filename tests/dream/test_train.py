@@ -356,6 +356,21 @@ def test_transition_epochs_from_cached_posteriors_match_the_joint_loss(trained, 
     assert train.caches_states(saved) and not train.caches_states(
         dataclasses.replace(saved, train=dataclasses.replace(saved.train, mirror=True)))
 
+
+def test_first_steps_stack_the_first_still_and_composed_predictions_in_one_pass(trained, tiny_recording):
+    model, params, saved = train.load_run(trained)
+    rec = train.data.load(tiny_recording)
+    batch = rec.pairs(rec.window_pairs(2)[:5], k=2)
+    s = model.state(params, batch.image)
+    tc = dataclasses.replace(saved.train, still_weight=1.0, compose_weight=1.0)
+    first = losses.first_steps(model, tc, params, s, batch)
+    alone = {"first": batch.action, "still": np.zeros((5, 3), np.float32),
+             "compose": A.compose(batch.action, batch.more_actions[:, 0], np)}
+    assert set(first) == set(alone)
+    for name, a in alone.items():
+        np.testing.assert_allclose(first[name][0], model.step(params, s, jnp.asarray(a)), rtol=1e-4, atol=1e-5)
+    assert set(losses.first_steps(model, saved.train, params, s, batch)) == {"first"}
+
 def test_target_weight_counts_target_pixels_more(seg_recording, tmp_path):
     """train.target_weight: a fourth image channel marks the target's pixels (from the
     segmentation masks); they weigh 1 + w in both reconstruction terms, and the
@@ -621,8 +636,14 @@ def test_still_weight_trains_the_transition_to_hold_the_state_under_no_motion(tr
     s = model.state(params, batch.image)
     by_hand = np.mean(np.sum((np.asarray(model.step(params, s, jnp.zeros((6, 3)))) - np.asarray(s)) ** 2,
                              axis=(1, 2, 3)))
-    np.testing.assert_allclose(losses.still_loss(model, params, s), by_hand, rtol=1e-5)
-    grads = jax.jit(jax.grad(lambda p: losses.still_loss(model, p, model.state(p, batch.image))))(params)
+    still_tc = dataclasses.replace(saved.train, still_weight=3.0)
+
+    def still(p):
+        s = model.state(p, batch.image)
+        return losses.still_loss(losses.first_steps(model, still_tc, p, s, batch)["still"], s)
+
+    np.testing.assert_allclose(still(params), by_hand, rtol=1e-5)
+    grads = jax.jit(jax.grad(still))(params)
     norm = lambda tree: float(sum(jnp.sum(x**2) for x in jax.tree_util.tree_leaves(tree)))
     assert norm(grads["transition"]) > 0 and norm(grads["encoder"]) == 0
 

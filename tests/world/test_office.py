@@ -127,6 +127,18 @@ def test_targets_by_name_and_by_urdf_path():
         OfficeWorld(32, targets=("/no/such/missing.urdf",))
 
 
+
+def test_the_wide_unseen_set_is_forty_random_objects_never_recorded():
+    wide = office.WIDE_UNSEEN_TARGETS
+    assert len(set(wide)) == 40 and not set(wide) & (set(office.SEEN_TARGETS) | set(office.UNSEEN_TARGETS))
+    assert office.resolve_target("random_123") == os.path.join(pybullet_data.getDataPath(),
+                                                              "random_urdfs/123/123.urdf")
+    with OfficeWorld(32, targets=wide) as w:
+        obs = w.reset(np.random.default_rng(0), target_id=39)
+        assert obs.target_id == 39 and len(w.target_radii) == 40 and max(w.target_radii) < office.TARGET_SIZE
+    with pytest.raises(ValueError, match="unknown target 'random_12'"):
+        office.resolve_target("random_12")
+
 def test_obstacle_pipe_stands_between_robot_and_target():
     with OfficeWorld(32, obstacle=True) as w:
         for seed in range(3):

@@ -100,25 +100,41 @@ def member_state_loss(f, target, member_w=None):
     return jnp.mean((1.0 if member_w is None else member_w) * sse)
 
 
-def still_loss(model: DreamingModel, params, s, member_w=None):
-    """``train.still_weight``: mean over members and batch of ||f_k(s, 0) - s||^2 for
-    states s (B, *state), held fixed. The office is static, so the action (0, 0, 0),
-    which does not move the robot, leaves the next view as it is; random actions seldom
-    come near it, and an unconstrained f moves the state as far under it as under full
-    speed ahead (measured in docs/model.md)."""
-    s = jax.lax.stop_gradient(s)
-    return member_state_loss(model.step_members(params, model.tile(s), jnp.zeros((s.shape[0], 3))), s, member_w)
+def first_steps(model: DreamingModel, tc, params, s_f, batch) -> dict:
+    """The transition's predictions from the states s_f (B, *state), in one pass over
+    their stacked batch: ``first`` f_k(s_f, a_t) always, ``still`` f_k(s_f, 0) with
+    ``train.still_weight`` (from s_f held fixed) and ``compose`` f_k(s_f, a_t o a_t+1)
+    with ``train.compose_weight``; each (K, B, *state). At batch 16 the transition's
+    matmuls are bound by reading its weights, so one pass costs little more than one term."""
+    inputs = {"first": (s_f, batch.action)}
+    if tc.still_weight:
+        inputs["still"] = (jax.lax.stop_gradient(s_f), jnp.zeros_like(batch.action))
+    if tc.compose_weight:  # check_needs ensures the multi-step windows
+        inputs["compose"] = (s_f, A.compose(batch.action, batch.more_actions[:, 0], jnp))
+    states, acts = (jnp.concatenate(x) for x in zip(*inputs.values()))
+    f = model.step_members(params, model.tile(states), acts)
+    return dict(zip(inputs, jnp.split(f, len(inputs), axis=1)))
 
 
-def compose_loss(model: DreamingModel, params, s, a_t, a_next, target, member_w=None):
+def still_loss(f, s, member_w=None):
+    """``train.still_weight``: mean over members and batch of ||f_k(s, 0) - s||^2, the
+    predictions f (K, B, *state) of :func:`first_steps` from states s (B, *state), held
+    fixed. The office is static, so the action (0, 0, 0), which does not move the
+    robot, leaves the next view as it is; random actions seldom come near it, and an
+    unconstrained f moves the state as far under it as under full speed ahead
+    (measured in docs/model.md)."""
+    return member_state_loss(f, jax.lax.stop_gradient(s), member_w)
+
+
+def compose_loss(f, target, member_w=None):
     """``train.compose_weight``: mean over members and batch of ||f_k(s_t, a_t o a_t+1)
-    - Enc(I_t+2)||^2, the two recorded steps taken as one (``actions.compose``), with
-    s_t (B, *state), actions (B, 3) and the target Enc(I_t+2) (B, *state), held
-    fixed (:func:`open_loop_targets`). For a model that reads the pose change (``model.action_input=pose``) this
-    covers turns and moves up to twice one action's, where single random steps are
-    rare: learners otherwise find, e.g., turning near 60 degrees every step, under
-    which the dream hallucinates goals (measured in docs/model.md)."""
-    f = model.step_members(params, model.tile(s), A.compose(a_t, a_next, jnp))
+    - Enc(I_t+2)||^2, the two recorded steps taken as one (``actions.compose``): f
+    (K, B, *state) from :func:`first_steps`, the target Enc(I_t+2) (B, *state) held
+    fixed (:func:`open_loop_targets`). For a model that reads the pose change
+    (``model.action_input=pose``) this covers turns and moves up to twice one action's,
+    where single random steps are rare: learners otherwise find, e.g., turning near 60
+    degrees every step, under which the dream hallucinates goals (measured in
+    docs/model.md)."""
     return member_state_loss(f, target, member_w)
 
 
@@ -155,7 +171,7 @@ def joint_loss(model: DreamingModel, tc, params, key, batch, pos_weight, target=
     every predicted state (and ``train.target_view_weight`` times its in-view loss).
     The loss is the weighted sum of the named terms that are active (:func:`weighted_sum`).
     Returns (loss, named losses)."""
-    i_t, a_t, i_t1, g_t1 = batch.image, batch.action, batch.next_image, batch.next_goal
+    i_t, i_t1, g_t1 = batch.image, batch.next_image, batch.next_goal
     (x_t, w_t), (x_t1, w_t1) = split_mask(i_t, tc.target_weight), split_mask(i_t1, tc.target_weight)
     sg = jax.lax.stop_gradient
     mu, log_var = model.encode(params, x_t)
@@ -166,16 +182,18 @@ def joint_loss(model: DreamingModel, tc, params, key, batch, pos_weight, target=
         posterior = (mu, log_var, sample(mu, log_var, key))
         return e2c_loss(model, tc, params, batch, (x_t, x_t1), posterior, pos_weight)
     if not model.cfg.has_decoder:  # standard_reward, imagenet, occupancy
-        fk = model.step_members(params, model.tile(sg(mu)), a_t)
+        s_f = sg(mu)
+        first = first_steps(model, tc, params, s_f, batch)
+        fk = first["first"]
         state = member_state_loss(fk, sg(mu1), member_w)
         goal = _weighted_bce(model.goal_logit(params, mu1), g_t1, pos_weight) + \
             member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
         named = {"state": state, "goal": goal}
-        s_f = mu
     else:
         s = sample(mu, log_var, key)
         s_f = s if tc.future_trains_encoder else sg(s)  # the state the transition's terms start from
-        fk = model.step_members(params, model.tile(s_f), a_t)
+        first = first_steps(model, tc, params, s_f, batch)
+        fk = first["first"]
         f = fk.mean(axis=0)  # the ensemble's prediction (the single f for ensemble 1)
         if tc.future_trains_decoder:
             now, nxt = decode_batch(model, params, jnp.stack([s, f]), target)  # one decoder pass for both
@@ -190,7 +208,7 @@ def joint_loss(model: DreamingModel, tc, params, key, batch, pos_weight, target=
             member_goal_loss(model, params, fk, g_t1, pos_weight, tc.goal_shapes_dream, member_w)
         named = {"recon": recon, "kl": kl, "state": state, "future_recon": future_recon, "goal": goal}
     targets = open_loop_targets(model, params, batch) if batch.more_images is not None else None
-    more, rollout_pos = further_terms(model, tc, params, s_f, fk, targets, batch, pos_weight, member_w,
+    more, rollout_pos = further_terms(model, tc, params, s_f, first, targets, batch, pos_weight, member_w,
                                       None if rel is None else rel[:, 2:])
     named.update(more)
     if rel is not None:
@@ -209,23 +227,22 @@ def sample(mu, log_var, key):
     return mu + jnp.exp(0.5 * log_var) * jax.random.normal(key, mu.shape)
 
 
-def further_terms(model: DreamingModel, tc, params, s_f, fk, targets, batch, pos_weight, member_w=None,
+def further_terms(model: DreamingModel, tc, params, s_f, first, targets, batch, pos_weight, member_w=None,
                   rel_more=None):
     """The terms of the transition's predictions beyond the first step's: ``still``
-    (f(s_f, 0) = s_f), ``compose`` (two steps as one), and with k-step windows the
-    open-loop ``rollout_state`` and ``rollout_goal`` from the first predictions fk
-    (K, B, *state). ``targets``: Enc(I_t+2..t+k) (B, k-1, *state) or None. Returns
+    and ``compose`` from the predictions ``first`` of :func:`first_steps` from s_f, and
+    with k-step windows the open-loop ``rollout_state`` and ``rollout_goal`` from the
+    first predictions. ``targets``: Enc(I_t+2..t+k) (B, k-1, *state) or None. Returns
     (named terms, the rollout's target-head losses (:func:`rollout_terms`))."""
     named = {}
-    if tc.still_weight:
-        named["still"] = still_loss(model, params, s_f, member_w)
-    if tc.compose_weight:  # check_needs ensures the multi-step windows
-        named["compose"] = compose_loss(model, params, s_f, batch.action, batch.more_actions[:, 0], targets[:, 0],
-                                         member_w)
+    if "still" in first:
+        named["still"] = still_loss(first["still"], s_f, member_w)
+    if "compose" in first:
+        named["compose"] = compose_loss(first["compose"], targets[:, 0], member_w)
     rollout_pos = (0.0, 0.0)
     if targets is not None:
         named["rollout_state"], named["rollout_goal"], rollout_pos = rollout_terms(
-            model, params, fk, batch, pos_weight, tc.goal_shapes_dream, member_w, rel_more, targets)
+            model, params, first["first"], batch, pos_weight, tc.goal_shapes_dream, member_w, rel_more, targets)
     return named, rollout_pos
 
 
@@ -251,10 +268,10 @@ def transition_only_loss(model: DreamingModel, tc, params, key, states, pos_weig
     encoder and decoder passes. Returns (loss, named terms)."""
     mu, log_var = split_cached(states.image)
     s = sample(mu, log_var, key) if model.cfg.has_decoder else mu
-    fk = model.step_members(params, model.tile(s), states.action)
+    first = first_steps(model, tc, params, s, states)
     targets = None if states.more_images is None else split_cached(states.more_images)[0]
-    named = {"state": member_state_loss(fk, split_cached(states.next_image)[0], member_w)}
-    named.update(further_terms(model, tc, params, s, fk, targets, states, pos_weight, member_w)[0])
+    named = {"state": member_state_loss(first["first"], split_cached(states.next_image)[0], member_w)}
+    named.update(further_terms(model, tc, params, s, first, targets, states, pos_weight, member_w)[0])
     loss = state_terms(tc, named)
     return loss, {"loss": loss, **named}
 

@@ -58,7 +58,8 @@ def evaluate_policy(policy_run: str, mode: str = "offline", trials: int = 500, s
                                  occupancy=mcfg.variant == "occupancy", progress=progress, replay=replay)
         result.update({"targets": list(targets), "obstacle": obstacle, "through_export": export,
                        "precision": precision})
-        tag = {office.SEEN_TARGETS: "seen", office.UNSEEN_TARGETS: "unseen"}.get(targets, "custom")
+        tag = {office.SEEN_TARGETS: "seen", office.UNSEEN_TARGETS: "unseen",
+               office.WIDE_UNSEEN_TARGETS: "unseen_wide"}.get(targets, "custom")
         tag += "_obstacle" if obstacle else ""
         layout = geometry.room_layout()
     result.update({"policy": policy_run, "algo": cfg.algo, "seed": seed, "policy_seed": cfg.seed})

@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import shutil
 import tempfile
 
@@ -64,6 +65,9 @@ TARGETS = {
 CLASSES = ("room", "furniture", "target", "obstacle")
 SEEN_TARGETS = ("duck", "teddy", "soccerball", "mug", "sphere", "cube", "lego")
 UNSEEN_TARGETS = ("domino", "r2d2", "random_000", "random_001", "random_002")
+# Forty more of pybullet_data's random objects, never recorded and never used to choose
+# settings: the unseen objects learning quality is reported on (``--targets unseen-wide``).
+WIDE_UNSEEN_TARGETS = tuple(f"random_{i:03d}" for i in range(100, 140))
 
 @dataclasses.dataclass(frozen=True)
 class Observation:
@@ -89,6 +93,8 @@ def resolve_target(name: str) -> str:
     """A target name from TARGETS or a URDF path -> an absolute URDF path."""
     if name in TARGETS:
         return os.path.join(pybullet_data.getDataPath(), TARGETS[name])
+    if re.fullmatch(r"random_\d{3}", name):  # any of pybullet_data's random_urdfs/NNN
+        return os.path.join(pybullet_data.getDataPath(), "random_urdfs", name[-3:], f"{name[-3:]}.urdf")
     if name.endswith(".urdf"):
         path = os.path.abspath(os.path.expanduser(name))
         if not os.path.isfile(path):
