@@ -106,8 +106,8 @@ APPROACH = Recipe(
     summary="the best approach pipeline: 5,000 actions with far starts and straight runs, the fvs_gsvpsc_t model",
     doc="""Measured on office recordings of 5,000 actions (docs/learning.md): actor-critic
     60.8% +- 6.1 offline over learner seeds 0-4 against constant forward's 44.2%, and
-    54-63% online at seen targets against 30%. The model trains in about 30 minutes on
-    a 2-core CPU.""",
+    54-63% online at seen targets against 30%. Its model's 24 epochs take about 15
+    minutes alone on a 2-core AMD EPYC with AVX-512 (docs/performance.md).""",
     collect=_APPROACH_COLLECT,
     model=_APPROACH_MODEL,
     learn=_APPROACH_LEARN,
