@@ -45,6 +45,21 @@ from dreamjax.dream import losses, train
 from dreamjax.model.dreaming import DreamingModel, ModelConfig
 
 
+def recipe_windows(cfg, rng) -> tuple:
+    """Random uint8 k-step windows (a :class:`data.Batch`) and P's labels (or None) in
+    the shapes a recipe's ``train-model`` steps take: a mask channel with
+    ``train.target_weight``, labels with ``train.target_pos_weight``."""
+    b, k, s = cfg.train.batch, cfg.train.rollout_steps, cfg.model.image_size
+    c = 4 if cfg.train.target_weight else 3
+    img = lambda *n: rng.integers(0, 256, (*n, s, s, c), dtype=np.uint8)
+    act = lambda *n: rng.uniform([-30, 0, -30], [30, 20, 30], (*n, 3)).astype(np.float32)
+    more = dict(more_actions=act(b, k - 1), more_images=img(b, k - 1),
+                more_goals=rng.uniform(size=(b, k - 1)) < 0.1) if k > 1 else {}
+    batch = data.Batch(image=img(b), action=act(b), next_image=img(b), next_goal=rng.uniform(size=b) < 0.1, **more)
+    rel = rng.uniform(size=(b, k + 1, 3)).astype(np.float32) if cfg.train.target_pos_weight else None
+    return batch, rel
+
+
 def time_train_step(model_cfg: ModelConfig, batch_size: int, steps: int, seed: int = 0) -> tuple[float, float]:
     """(seconds per training step, the median of ``steps`` after one compile step;
     FLOPs per step, XLA's cost analysis of the compiled step)."""
@@ -52,12 +67,7 @@ def time_train_step(model_cfg: ModelConfig, batch_size: int, steps: int, seed: i
     model = DreamingModel(model_cfg)
     optimizer, _ = train.make_optimizer(tc, steps_per_epoch=100)
     step = train.make_steps(model, tc, optimizer).train
-    rng = np.random.default_rng(seed)
-    s = model_cfg.image_size
-    batch = data.Batch(image=rng.integers(0, 256, (batch_size, s, s, 3), dtype=np.uint8),
-                       action=rng.uniform([-30, 0, -30], [30, 20, 30], (batch_size, 3)).astype(np.float32),
-                       next_image=rng.integers(0, 256, (batch_size, s, s, 3), dtype=np.uint8),
-                       next_goal=rng.uniform(size=batch_size) < 0.1)
+    batch, _ = recipe_windows(train.DreamConfig(model=model_cfg, train=tc), np.random.default_rng(seed))
     params = model.init(make_key(seed))
     opt_state = optimizer.init(params)
     step = step.lower(params, opt_state, make_key(1), batch, 5.0, 0).compile()  # compiled once, timed below
@@ -108,21 +118,6 @@ def bench_train_model(batch: int = 64, steps: int = 5, variant: str = "conv", pl
         out.update({"system_malloc_step_s": system_s, "system_malloc_pairs_per_s": batch / system_s,
                     "malloc_speedup": system_s / fast_s})
     return out
-
-
-def recipe_windows(cfg, rng) -> tuple:
-    """Random uint8 k-step windows (a :class:`data.Batch`) and P's labels (or None) in
-    the shapes a recipe's ``train-model`` steps take: a mask channel with
-    ``train.target_weight``, labels with ``train.target_pos_weight``."""
-    b, k, s = cfg.train.batch, cfg.train.rollout_steps, cfg.model.image_size
-    c = 4 if cfg.train.target_weight else 3
-    img = lambda *n: rng.integers(0, 256, (*n, s, s, c), dtype=np.uint8)
-    act = lambda *n: rng.uniform([-30, 0, -30], [30, 20, 30], (*n, 3)).astype(np.float32)
-    more = dict(more_actions=act(b, k - 1), more_images=img(b, k - 1),
-                more_goals=rng.uniform(size=(b, k - 1)) < 0.1) if k > 1 else {}
-    batch = data.Batch(image=img(b), action=act(b), next_image=img(b), next_goal=rng.uniform(size=b) < 0.1, **more)
-    rel = rng.uniform(size=(b, k + 1, 3)).astype(np.float32) if cfg.train.target_pos_weight else None
-    return batch, rel
 
 
 def bench_train_recipe(name: str = "approach", steps: int = 5, episode_steps: int = 20, actions: int = 5000) -> dict:

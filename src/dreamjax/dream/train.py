@@ -197,6 +197,7 @@ def caches_states(cfg: DreamConfig) -> bool:
     return not (cfg.train.mirror or cfg.train.shift or cfg.model.variant in ("tsd", "e2c"))
 
 
+# -- the shell: the run folder ------------------------------------------------------
 def load_run_config(run: str) -> tuple[DreamConfig, dict]:
     """(config, state.json) of a trained run folder."""
     cfg_path, state_path = os.path.join(run, "config.json"), os.path.join(run, "state.json")
@@ -394,22 +395,22 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
             "val_episodes": val_rec.episodes.tolist()})
 
     total = cfg.train.epochs + cfg.train.transition_epochs
+    cached = None  # from the first transition-only epoch on: the frozen encoder's posterior of every training frame
     for epoch in range(start, total):
         t0, ms, n_pairs = time.perf_counter(), [], 0
         frozen = epoch >= cfg.train.epochs
+        if frozen and cached is None and caches_states(cfg):
+            cached = dataclasses.replace(train_rec, images=losses.encode_frames(model, params, train_rec.images))
         first = history[0]["train"]["loss"] if history else math.inf  # the divergence guard's yardstick
-        bar = tqdm(_batches(train_rec, cfg, epoch, drop_last=True), total=steps_per_epoch, disable=not progress,
+        bar = tqdm(_batches(train_rec if cached is None else cached, cfg, epoch, drop_last=True),
+                   total=steps_per_epoch, disable=not progress,
                    desc=f"epoch {epoch + 1}/{total}" + (" (transition only)" if frozen else ""), unit="batch",
                    dynamic_ncols=True)
-        cached = None
-        if frozen and caches_states(cfg):  # the encoder is frozen from here on: encode every frame once
-            cached = dataclasses.replace(train_rec, images=losses.encode_frames(model, params, train_rec.images))
         for step, (target, idx, batch) in enumerate(bar):
             k = jax.random.fold_in(jax.random.fold_in(key, epoch), step)
             member_w = None if counts is None else counts[:, idx]
-            if cached is not None:
-                out = steps.transition(params, opt_state, k, cached.pairs(idx, cfg.train.rollout_steps), pos_weight,
-                                       member_w)
+            if cached is not None:  # batch: the windows' cached posteriors in place of their images
+                out = steps.transition(params, opt_state, k, batch, pos_weight, member_w)
             else:
                 out = steps.train(params, opt_state, k, batch, pos_weight, target, member_w,
                                   _rel(train_rec, cfg, idx), frozen=frozen)
