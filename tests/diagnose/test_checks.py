@@ -151,7 +151,7 @@ def test_bearing_probe_pairs_each_start_state_with_its_bearing(eval_recording):
         def goal_prob(self, params, s):
             return jnp.zeros(s.shape[:1])
 
-        def dream_step(self, params, s, a):
+        def dream_step(self, params, s, a, noise=None, key=None):
             turn = jnp.radians(a[:, :1] + a[:, 2:]) if self.turns else 0.0
             return s - turn, self.goal_prob(params, s), jnp.zeros(s.shape[:1])
 

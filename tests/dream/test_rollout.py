@@ -20,7 +20,7 @@ class CountingModel:
     def goal_prob(self, params, s):
         return (s[:, 0] >= s[:, 1]).astype(jnp.float32)
 
-    def dream_step(self, params, s, a):
+    def dream_step(self, params, s, a, noise=None, key=None):
         nxt = self.step(params, s, a)
         return nxt, self.goal_prob(params, nxt), 0.1 * nxt[:, 0]
 
@@ -187,3 +187,35 @@ def test_start_states_mix_prior_and_real():
     assert not np.any(np.asarray(mixed[:3]) == 7.0) and np.all(np.asarray(mixed[3:]) == 7.0)
     prior = R.start_states(make_key(0), 500, "random", bank)
     assert abs(float(prior.std()) - 1.0) < 0.05
+
+
+def test_noise_samples_each_step_around_the_prediction(tiny):
+    """noise sigma: s_1 - f(s_0, a_0) has mean 0 and std sigma per state element; the
+    same key gives the same sample, no noise the prediction itself."""
+    model, params = tiny
+    shape = model.cfg.state_shape()
+    sigma = jnp.linspace(0.1, 2.0, int(np.prod(shape))).reshape(shape)
+    s0 = jnp.broadcast_to(R.prior_states(model, make_key(3), 1), (4000, *shape))
+    acts = jnp.broadcast_to(jnp.array([5.0, 10.0, -5.0]), (4000, 1, 3))
+    dream = jax.jit(lambda k, noise: R.rollout(model, params, None, None, k, s0, actions=acts, terminate=False,
+                                               keep_states=True, noise=noise).states[:, 1])
+    want = model.step(params, s0[:1], acts[:1, 0])
+    err = np.asarray(dream(make_key(4), sigma) - want)
+    np.testing.assert_allclose(err.mean(axis=0), 0.0, atol=0.1)
+    np.testing.assert_allclose(err.std(axis=0), sigma, rtol=0.1)
+    np.testing.assert_array_equal(dream(make_key(4), sigma), dream(make_key(4), sigma))
+    plain = R.rollout(model, params, None, None, make_key(4), s0[:2], actions=acts[:2], terminate=False,
+                      keep_states=True).states[:, 1]
+    np.testing.assert_allclose(plain, np.broadcast_to(want, plain.shape), rtol=1e-5, atol=1e-5)
+
+
+def test_step_error_is_the_rms_of_the_one_step_error_per_element(tiny):
+    """Next states off the prediction by a fixed c per element: the RMS is |c|, over
+    batches that do not divide the pairs."""
+    model, params = tiny
+    shape = model.cfg.state_shape()
+    s = np.asarray(R.prior_states(model, make_key(5), 7))
+    a = np.asarray(jax.random.uniform(make_key(6), (7, 3), minval=-10.0, maxval=10.0))
+    c = np.asarray(jax.random.normal(make_key(7), shape))
+    nxt = np.asarray(model.step(params, jnp.asarray(s), jnp.asarray(a))) - c
+    np.testing.assert_allclose(R.step_error(model, params, s, a, nxt, batch=3), np.abs(c), rtol=1e-4, atol=1e-4)

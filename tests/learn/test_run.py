@@ -362,3 +362,46 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
     assert "config.json not found" in capsys.readouterr().err
     assert main(["evaluate", "--policy", str(tmp_path / "nothing")]) == 2
     assert "a `learn` output folder" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("algo", ["reinforce", "cmaes"])
+def test_noise_reaches_each_learners_dream(algo):
+    """The dream's sigma changes the dreamed returns of the gradient learners and
+    CMA-ES alike; the same sigma and key give the same numbers."""
+    from dreamjax.learn import cmaes, reinforce
+    from dreamjax.rng import make_key
+
+    model, mparams, s0 = _untrained_model()
+    maker = reinforce.make if algo == "reinforce" else cmaes.make
+    c = cfg("unused", algo)
+    sigma = 3.0 * jax.numpy.ones(model.cfg.state_shape())
+    out = {}
+    for name, noise in (("none", None), ("a", sigma), ("b", sigma)):
+        learner = maker(model, mparams, c, noise=noise)
+        _, out[name] = jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0)
+    assert out["a"]["return"] == out["b"]["return"]
+    assert out["a"]["return"] != out["none"]["return"]
+
+
+def test_dream_noise_is_tau_times_the_held_out_one_step_error(tiny_run, tmp_path):
+    """noise tau: sigma = tau x the RMS one-step error over the model's held-out pairs;
+    a run with it learns, deterministically, and differently from one without."""
+    from dreamjax import data
+    from dreamjax.dream import rollout as R
+    from dreamjax.dream import train
+
+    model, mparams, mcfg = train.load_run(tiny_run)
+    held = json.load(open(os.path.join(tiny_run, "config.json")))["val_episodes"]
+    rec = train.model_inputs(data.load(mcfg.data), mcfg.model).subset(held)
+    states = R.encode_frames(model, mparams, rec.images)
+    want = R.step_error(model, mparams, states[rec.pair_frame], rec.actions, states[rec.pair_frame + 1])
+    np.testing.assert_allclose(run.dream_noise(model, mparams, mcfg, tiny_run, 2.0), 2.0 * want, rtol=1e-6)
+    assert np.all(want > 0)
+    outs = [str(tmp_path / n) for n in ("a", "b", "plain")]
+    for out, tau in zip(outs, (1.0, 1.0, 0.0)):
+        run.learn(out, cfg(tiny_run, "reinforce", f"noise={tau}", "rl.iterations=2"), progress=False)
+    a, b, plain = (jax.tree_util.tree_leaves(actor(o)) for o in outs)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, plain))
+    with pytest.raises(ValueError, match="noise must be >= 0"):
+        cfg(tiny_run, "reinforce", "noise=-1")

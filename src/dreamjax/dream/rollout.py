@@ -43,6 +43,12 @@ tells a trajectory that ends without a goal how close to one its last state look
 For far targets the dream's detector rarely fires within T steps, and every such
 trajectory earns the same -T without it (beyond the paper; measured in docs/learning.md).
 H is the detector's own probability here, before ``reach`` asks P.
+
+With ``noise`` sigma (*state) each step is a sample, s_t+1 = f(s_t, a_t) + sigma eps,
+eps ~ N(0, 1): a harder dream, whose policies cannot lean on the transition's exact
+predictions (World Models' temperature, Ha & Schmidhuber 2018; beyond the paper).
+:func:`step_error` measures the sigma of tau = 1: the RMS of the model's one-step error
+on recorded pairs.
 """
 
 from __future__ import annotations
@@ -121,7 +127,8 @@ class Dream(NamedTuple):
 
 def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizon: int = 30,
             task: str = "approach", actions=None, terminate: bool = True, keep_states: bool = False,
-            penalty: float = 0.0, aim: float = 0.0, reach: float = 0.0, shaping: float = 0.0) -> Dream:
+            penalty: float = 0.0, aim: float = 0.0, reach: float = 0.0, shaping: float = 0.0,
+            noise=None) -> Dream:
     """Dream B trajectories from s0 (B, *state).
 
     ``policy(policy_params, key, s) -> (actions (B, 3) physical, u (B, 3))``; or
@@ -130,7 +137,8 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
     ``penalty`` lambda subtracts lambda u_t from every step's reward, ``aim`` w the
     aiming cost of :func:`aim_cost` (approach only); ``reach`` d > 0 counts a goal only
     where P agrees (:func:`agreed_goal`); ``shaping`` w adds w [H(s_t+1) - H(s_t)] to
-    every step's reward (approach only).
+    every step's reward (approach only); ``noise`` sigma (*state) adds sigma eps to every
+    predicted state (the module's docstring).
     """
     check_task(task)
     if shaping and task != "approach":
@@ -153,11 +161,14 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
     def step(carry, inp):
         s, alive, h = carry
         k, given = inp
+        k_noise = None
+        if noise is not None:
+            k, k_noise = jax.random.split(k)
         if given is None:
             a, u = policy(policy_params, k, s)
         else:
             a, u = given, jnp.zeros_like(given)
-        s_next, h_next, u_t = model.dream_step(params, s, a)
+        s_next, h_next, u_t = model.dream_step(params, s, a, noise, k_noise)
         g = goal_prob(s_next, h_next)
         hit = g > GOAL_THRESHOLD
         m = alive.astype(jnp.float32)
@@ -193,6 +204,18 @@ def encode_frames(model: DreamingModel, params, images, batch: int = 256):
     """Enc(I) (the mean) of uint8 images (N, S, S, C) in batches, numpy (N, *state)."""
     enc = jax.jit(model.state)
     return np.concatenate([np.asarray(enc(params, images[i : i + batch])) for i in range(0, len(images), batch)])
+
+
+def step_error(model: DreamingModel, params, states, actions, next_states, batch: int = 256) -> np.ndarray:
+    """The RMS over recorded pairs of the one-step error f(s_t, a_t) - s_t+1, per state
+    element: states, next_states (P, *state) the encodings Enc(I_t), Enc(I_t+1); actions
+    (P, 3) physical. Returns numpy (*state)."""
+    step = jax.jit(model.step)
+    total = np.zeros(states.shape[1:], np.float64)
+    for i in range(0, len(states), batch):
+        err = np.asarray(step(params, jnp.asarray(states[i : i + batch]), jnp.asarray(actions[i : i + batch])))
+        total += ((err - next_states[i : i + batch]) ** 2).sum(axis=0)
+    return np.sqrt(total / max(len(states), 1)).astype(np.float32)
 
 
 def prior_states(model: DreamingModel, key, n: int):

@@ -48,6 +48,6 @@ def loss(params, d, gamma: float, lam: float = 0.0, bootstrap: bool = True):
     return actor_loss + critic_loss, {"actor_loss": actor_loss, "critic_loss": critic_loss}
 
 
-def make(model, mparams, cfg: LearnConfig) -> Learner:
+def make(model, mparams, cfg: LearnConfig, noise=None) -> Learner:
     step_loss = functools.partial(loss, lam=cfg.rl.lam, bootstrap=cfg.rl.bootstrap)
-    return gradient_learner(model, mparams, cfg, step_loss, critic=True)
+    return gradient_learner(model, mparams, cfg, step_loss, critic=True, noise=noise)

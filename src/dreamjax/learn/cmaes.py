@@ -54,14 +54,15 @@ def es_learner(score, template, c, init_mean) -> Learner:
     return Learner(init, update, es.get_mean)
 
 
-def make(model, mparams, cfg: LearnConfig) -> Learner:
+def make(model, mparams, cfg: LearnConfig, noise=None) -> Learner:
+    """CMA-ES over the actor's network; ``noise`` the dream's sigma (*state) or None."""
     c, shape = cfg.cmaes, model.cfg.state_shape()
     first = P.init_actor(make_key(0), shape, cfg.hidden)  # the template's shapes and the fixed log_std
     actor = lambda net: {"net": net, "log_std": first["log_std"]}
 
     def score(nets, key, s0):
         one = lambda net: R.rollout(model, mparams, P.deterministic, actor(net), key, s0, c.horizon,
-                                    cfg.task, **cfg.rewards).returns.mean()
+                                    cfg.task, noise=noise, **cfg.rewards).returns.mean()
         return jax.vmap(one)(nets)
 
     base = es_learner(score, first["net"], c, lambda k: P.init_actor(k, shape, cfg.hidden, cfg.init_action)["net"])

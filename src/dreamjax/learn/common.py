@@ -118,7 +118,11 @@ class LearnConfig:
     midpoint, (0, 10, 0); beyond the paper); ``view_starts``, with a model whose target
     head P tells whether the target is in view, draws the real starts only from the
     recorded frames where P puts the target in view, as the approach trials start
-    (``learn.run.real_bank``; beyond the paper); ``init_std``, the sampling sigma
+    (``learn.run.real_bank``; beyond the paper); ``noise`` tau >= 0, the dream's
+    temperature: every dreamed step of REINFORCE, actor-critic and CMA-ES adds
+    tau sigma eps, eps ~ N(0, 1), sigma per state element the RMS of the model's one-step
+    error on its held-out recorded pairs (``learn.run.dream_noise``; World Models'
+    temperature; beyond the paper); ``init_std``, the sampling sigma
     (pre-squash) the actor of REINFORCE and actor-critic starts from; it is learned
     from there (``policy.init_actor``; the paper does not give it); ``recipe`` names
     the recipe the fields were resolved from (``dreamjax.recipes``; "" for none)."""
@@ -137,6 +141,7 @@ class LearnConfig:
     init_action: tuple[float, ...] = ()
     init_std: float = P.INIT_STD
     view_starts: bool = False
+    noise: float = 0.0
     rl: RLConfig = RLConfig()
     cmaes: CMAESConfig = CMAESConfig()
     mpc: MPCConfig = MPCConfig()
@@ -148,7 +153,7 @@ class LearnConfig:
         R.check_task(self.task)
         if self.starts not in R.STARTS:
             raise ValueError(f"starts must be one of {R.STARTS}, got {self.starts!r}")
-        for name in ("penalty", "aim", "reach", "shaping"):
+        for name in ("penalty", "aim", "reach", "shaping", "noise"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         check_reward_needs(self)
@@ -209,11 +214,11 @@ def returns_to_go(rewards, gamma: float):
     return rewards @ disc
 
 
-def gradient_learner(model, mparams, cfg: LearnConfig, loss_fn, critic: bool) -> Learner:
+def gradient_learner(model, mparams, cfg: LearnConfig, loss_fn, critic: bool, noise=None) -> Learner:
     """A learner that dreams ``rl.batch`` trajectories with the sampling policy, then
     takes one Adam step on ``loss_fn(params, dream, gamma) -> (loss, metrics)``;
-    ``params`` is ``{"actor"[, "critic"]}``. The dream is data: no gradient flows
-    through the model."""
+    ``params`` is ``{"actor"[, "critic"]}``; ``noise`` the dream's sigma (*state) or
+    None (``dream.rollout``). The dream is data: no gradient flows through the model."""
     rl, shape = cfg.rl, model.cfg.state_shape()
     opt = optax.adam(rl.lr)
 
@@ -226,7 +231,7 @@ def gradient_learner(model, mparams, cfg: LearnConfig, loss_fn, critic: bool) ->
 
     def update(key, state, s0):
         d = R.rollout(model, mparams, P.sample, state["params"]["actor"], key, s0, rl.horizon, cfg.task,
-                      keep_states=True, **cfg.rewards)
+                      keep_states=True, noise=noise, **cfg.rewards)
         (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"], d, rl.gamma)
         updates, opt_state = opt.update(grads, state["opt_state"], state["params"])
         params = optax.apply_updates(state["params"], updates)

@@ -28,5 +28,5 @@ def loss(params, d, gamma: float):
     return policy_loss, {"policy_loss": policy_loss}
 
 
-def make(model, mparams, cfg: LearnConfig) -> Learner:
-    return gradient_learner(model, mparams, cfg, loss, critic=False)
+def make(model, mparams, cfg: LearnConfig, noise=None) -> Learner:
+    return gradient_learner(model, mparams, cfg, loss, critic=False, noise=noise)

@@ -50,14 +50,20 @@ def constant_forward(_, key, s):
     return a, jnp.zeros_like(a)
 
 
+def model_recording(mcfg, model_run: str):
+    """The model's recording as it was trained on: (its training episodes, its held-out
+    episodes or None where it kept none)."""
+    rec = train.model_inputs(data.load(mcfg.data), mcfg.model)
+    saved = runs.read_json(os.path.join(model_run, "config.json"))
+    episodes, held = saved.get("train_episodes"), saved.get("val_episodes")
+    return (rec.subset(episodes) if episodes else rec), (rec.subset(held) if held else None)
+
+
 def real_bank(model, mparams, mcfg, model_run: str, batch: int = 256, in_view: bool = False) -> np.ndarray:
     """Enc(I) (mean) of every frame of the model's training episodes (N, *state); with
     ``in_view`` (``view_starts``) only of the frames where the target head P puts the
     target in view (its in-view logit > 0)."""
-    rec = train.model_inputs(data.load(mcfg.data), mcfg.model)
-    episodes = runs.read_json(os.path.join(model_run, "config.json")).get("train_episodes")
-    if episodes:
-        rec = rec.subset(episodes)
+    rec = model_recording(mcfg, model_run)[0]
     bank = R.encode_frames(model, mparams, rec.images, batch)
     if not in_view:
         return bank
@@ -66,6 +72,17 @@ def real_bank(model, mparams, mcfg, model_run: str, batch: int = 256, in_view: b
         raise LearnError(f"view_starts=true: the target head of {model_run} puts the target in view in none of "
                          f"the {len(bank)} recorded frames of {mcfg.data}")
     return bank[seen]
+
+
+def dream_noise(model, mparams, mcfg, model_run: str, tau: float, batch: int = 256):
+    """The dream's sigma for ``noise`` tau (*state): tau times the RMS of the model's
+    one-step error over the pairs of its held-out episodes (of its training episodes
+    where it kept none), ``dream.rollout.step_error``."""
+    train_rec, held = model_recording(mcfg, model_run)
+    rec = held if held is not None else train_rec
+    states = R.encode_frames(model, mparams, rec.images, batch)
+    rms = R.step_error(model, mparams, states[rec.pair_frame], rec.actions, states[rec.pair_frame + 1], batch)
+    return jnp.asarray(tau * rms)
 
 
 def _policy_files(run: str) -> tuple[str, str]:
@@ -227,7 +244,8 @@ def _learn(folders: list, cfgs: list, resume: bool, progress: bool, loaded=None)
             data.write_json(os.path.join(out, "state.json"), {"updates": 0, "checkpoint": None})
         return [{} for _ in folders]
 
-    learner = MAKERS[cfg.algo](model, mparams, cfg)
+    noise = dream_noise(model, mparams, mcfg, cfg.model, cfg.noise) if cfg.noise else None
+    learner = MAKERS[cfg.algo](model, mparams, cfg, noise=noise)
     keys = jnp.stack([make_key(c.seed) for c in cfgs])
     state = jax.jit(lambda ks: jax.lax.map(lambda k: learner.init(jax.random.fold_in(k, INIT_STREAM)), ks))(keys)
     done, histories = 0, [[] for _ in folders]

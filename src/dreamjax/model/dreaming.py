@@ -431,16 +431,18 @@ class DreamingModel:
             return self.transition.apply({"params": params["transition"]}, s[0], a)[None]
         return jax.vmap(lambda p, sk: self.transition.apply({"params": p}, sk, a))(params["transition"], s)
 
-    def dream_step(self, params, s, a):
+    def dream_step(self, params, s, a, noise=None, key=None):
         """One dreamed step: (next state (B, *state), its goal probability (B,), the
         members' spread (B,)). With an ensemble the next state is the members' mean
         f_bar, the goal probability the smallest H over the members' predictions (a
         goal needs them all), and the spread sqrt(mean_k ||f_k - f_bar||^2); a single
-        model's spread is 0."""
+        model's spread is 0. ``noise`` sigma (*state) makes the step a sample: each
+        prediction f + sigma eps, eps ~ N(0, 1) drawn with ``key``."""
+        sample = (lambda f: f) if noise is None else (lambda f: f + noise * jax.random.normal(key, f.shape, f.dtype))
         if self.cfg.ensemble == 1:
-            nxt = self.step(params, s, a)
+            nxt = sample(self.step(params, s, a))
             return nxt, self.goal_prob(params, nxt), jnp.zeros(s.shape[:1], nxt.dtype)
-        f = self.step_members(params, self.tile(s), a)
+        f = sample(self.step_members(params, self.tile(s), a))
         mean = f.mean(axis=0)
         spread = jnp.sqrt(jnp.mean(jnp.sum((f - mean) ** 2, axis=tuple(range(2, f.ndim))), axis=0))
         return mean, jax.vmap(lambda x: self.goal_prob(params, x))(f).min(axis=0), spread
