@@ -1,5 +1,6 @@
 """The main job on a tiny recipe: every stage, the summary, reuse on a rerun, Ctrl-C."""
 
+import dataclasses
 import json
 import os
 
@@ -63,9 +64,21 @@ def test_quickstart_runs_every_stage_and_reuses_them(tiny_recipe, tmp_path, caps
     assert "holds a quickstart with --recipe tiny --seed 0" in capsys.readouterr().err
 
 
-def test_the_seed_reaches_every_stage(tiny_recipe, tmp_path):
+def test_the_seed_and_the_recipes_task_reach_every_stage(tiny_recipe, tmp_path, monkeypatch, capsys):
+    """Seed 1 of an avoid recipe: every stage's seed, and the policy, its evaluations and
+    the printed table are the avoid task's."""
+    avoid = dataclasses.replace(TINY, name="tiny-avoid", learn={**{k: v for k, v in TINY.learn.items() if k != "reach"},
+                                                                "task": "avoid"})
+    monkeypatch.setitem(recipes.RECIPES, "tiny-avoid", avoid)
     out = str(tmp_path / "qs1")
-    s = quickstart.quickstart(out, recipe="tiny", seed=1, progress=False)
+    assert main(["quickstart", "--out", out, "--recipe", "tiny-avoid", "--seed", "1", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    s = json.load(open(os.path.join(out, "summary.json")))
+    assert s["task"] == "avoid" and "avoid success" in printed and "mean final gap" in printed
+    for folder in (s["policy"], s["constant"]):
+        assert json.load(open(os.path.join(folder, "config.json")))["config"]["task"] == "avoid"
+        assert json.load(open(os.path.join(folder, "eval_online_unseen.json")))["task"] == "avoid"
+    assert all(d >= 0 for r in s["distance_m"].values() for d in r.values())
     manifest = json.load(open(os.path.join(s["recording"], "manifest.json")))
     assert manifest["settings"]["seed"] == 1
     assert json.load(open(os.path.join(s["eval_recording"], "manifest.json")))["settings"]["seed"] == 2

@@ -52,6 +52,15 @@ def test_quick_recipe_is_approach_at_half_width_and_fewer_joint_epochs():
     assert recipes.learn_config("quick") == dataclasses.replace(recipes.learn_config("approach"), recipe="quick")
 
 
+def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid():
+    assert recipes.model_config("avoid", "d") == dataclasses.replace(recipes.model_config("approach", "d"),
+                                                                     recipe="avoid")
+    assert recipes.collect_config("avoid") == recipes.collect_config("approach")
+    given = dict(model="m", algo="actor-critic", task="avoid", starts="real")
+    by_hand = C.apply_overrides(LearnConfig(**given), [f for f in APPROACH_LEARN if not f.startswith("reach=")])
+    assert recipes.learn_config("avoid", model="m") == dataclasses.replace(by_hand, recipe="avoid")
+
+
 def test_overrides_and_given_fields_apply_on_top_and_the_default_is_approach():
     cfg = recipes.model_config(None, "d", ["train.epochs=3", "seed=5"])
     assert cfg.recipe == "approach" and cfg.train.epochs == 3 and cfg.seed == 5 and cfg.train.rollout_steps == 8
@@ -61,7 +70,7 @@ def test_overrides_and_given_fields_apply_on_top_and_the_default_is_approach():
 
 
 @pytest.mark.parametrize("call, message", [
-    (lambda: recipes.get("fast"), "unknown recipe 'fast'; known recipes: paper, approach, quick"),
+    (lambda: recipes.get("fast"), "unknown recipe 'fast'; known recipes: paper, approach, quick, avoid"),
     (lambda: recipes.model_config("paper", "d", ["recipe=approach"]), "chosen with --recipe"),
     (lambda: recipes.model_config("paper", "d", ["train.epoch=1"]), "unknown config field 'train.epoch'"),
 ])
@@ -82,7 +91,7 @@ def test_recipes_command_lists_each_with_its_differing_fields(capsys):
     out = capsys.readouterr().out
     lines = out.splitlines()
     heads = [l for l in lines if not l.startswith(" ")]
-    assert [h.split(":")[0] for h in heads] == ["paper", "approach (default)", "quick"]
+    assert [h.split(":")[0] for h in heads] == ["paper", "approach (default)", "quick", "avoid"]
     assert "no field differs" in out and "train.rollout_steps=8" in out and "model.state_channels=128" in out
     assert "init_action=[0,19,0]" in out and "segmentation=true" in out
 

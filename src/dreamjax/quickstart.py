@@ -3,8 +3,8 @@
     python -m dreamjax quickstart --out runs/quickstart [--seed N] [--recipe quick]
 
 records the recipe's random-action recording and a held-out one in the PyBullet
-office, trains the dreaming model, learns an approach policy in its dream and the
-constant-forward baseline, evaluates both offline (dead reckoning from the held-out
+office, trains the dreaming model, learns a policy for the recipe's task (approach
+unless the recipe says avoid) in its dream and the constant-forward baseline, evaluates both offline (dead reckoning from the held-out
 recording's frames) and online at seen and unseen targets, exports the policy and
 drives a few online trials through ``dreamjax.robot`` (numpy only). A rerun reuses
 every finished stage, so an interrupted run loses nothing but the stage it was in
@@ -13,7 +13,7 @@ every finished stage, so an interrupted run loses nothing but the stage it was i
 ``<out>/summary.json`` holds the paths (``recording``, ``model``, ``policy``,
 ``export``, ...), ``minutes``, each stage's minutes, and in ``success``, for
 ``policy`` and ``constant``, the ``offline``, ``online_seen`` and ``online_unseen``
-success rates.
+success rates (``distance_m`` the same evaluations' mean final gaps, in metres).
 """
 
 from __future__ import annotations
@@ -117,10 +117,11 @@ def quickstart(out: str, recipe: str = "quick", seed: int = 0, progress: bool = 
         train.train(p.model, mcfg, resume=os.path.exists(os.path.join(p.model, "state.json")), progress=progress)
     done("model")
 
-    stage(3, "policy", "learning an approach policy in the dream, and the constant-forward baseline")
+    task = recipes.learn_config(recipe).task
+    stage(3, "policy", f"learning an {task} policy in the dream, and the constant-forward baseline")
     algo = None
     for folder, given in ((p.policy, {}), (p.constant, {"algo": "constant"})):
-        lcfg = recipes.learn_config(recipe, (), model=p.model, task="approach", seed=seed, **given)
+        lcfg = recipes.learn_config(recipe, (), model=p.model, seed=seed, **given)
         algo = algo or lcfg.algo
         lrun.learn(folder, lcfg, resume=os.path.exists(os.path.join(folder, "config.json")), progress=progress)
     done("policy")
@@ -149,7 +150,7 @@ def quickstart(out: str, recipe: str = "quick", seed: int = 0, progress: bool = 
     done("export")
 
     summary = {
-        "recipe": recipe, "seed": seed, "algo": algo,
+        "recipe": recipe, "seed": seed, "algo": algo, "task": task,
         "minutes": (time.perf_counter() - t_start) / 60, "stage_minutes": minutes,
         "recording": p.recording, "eval_recording": p.eval_recording, "model": p.model, "policy": p.policy,
         "constant": p.constant, "export": p.export,
@@ -158,6 +159,7 @@ def quickstart(out: str, recipe: str = "quick", seed: int = 0, progress: bool = 
         "robot": {"trials": robot["trials"], "success_rate": robot["success_rate"], "result": p.robot},
     }
     summary["success"] = {name: {k: v["success_rate"] for k, v in r.items()} for name, r in results.items()}
+    summary["distance_m"] = {name: {k: v["mean_distance_m"] for k, v in r.items()} for name, r in results.items()}
     data.write_json(p.summary, summary)
     return summary
 
@@ -165,10 +167,15 @@ def quickstart(out: str, recipe: str = "quick", seed: int = 0, progress: bool = 
 def format_summary(s: dict) -> str:
     """The results table the quickstart prints."""
     rows = [("policy (" + s["algo"] + ")", s["success"]["policy"]), ("constant forward", s["success"]["constant"])]
-    lines = [f"{'success':<24} {'offline':>8} {'online seen':>12} {'online unseen':>14}"]
+    task = s.get("task", "approach")
+    lines = [f"{task + ' success':<24} {'offline':>8} {'online seen':>12} {'online unseen':>14}"]
     for name, r in rows:
         lines.append(f"{name:<24} {100 * r['offline']:>7.1f}% {100 * r['online_seen']:>11.1f}% "
                      f"{100 * r['online_unseen']:>13.1f}%")
+    if task == "avoid":
+        gaps = "; ".join(f"{name} " + ", ".join(f"{v:.2f}" for v in s["distance_m"][name].values())
+                         for name in ("policy", "constant"))
+        lines.append(f"mean final gap (m; offline, online seen, online unseen): {gaps}")
     lines.append(f"through dreamjax.robot: {100 * s['robot']['success_rate']:.0f}% of {s['robot']['trials']} "
                  f"online trials at seen targets")
     lines.append(f"{s['minutes']:.1f} minutes (" + ", ".join(f"{k} {v:.1f}" for k, v in s["stage_minutes"].items())

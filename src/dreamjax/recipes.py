@@ -130,7 +130,19 @@ QUICK = Recipe(
     learn=_APPROACH_LEARN,
 )
 
-RECIPES = {r.name: r for r in (PAPER, APPROACH, QUICK)}
+AVOID = Recipe(
+    name="avoid",
+    summary="avoiding the target with the approach recipe's recording and model: +d_v per step, -100 at the goal",
+    doc="""The approach recipe's recording and model (the goal detector that ends an
+    approach is the collision an avoider must not reach) and its actor-critic learner
+    for the avoid task (paper Section 6.3), without ``reach`` (an approach term).
+    Measured in docs/learning.md.""",
+    collect=_APPROACH_COLLECT,
+    model=_APPROACH_MODEL,
+    learn={**{k: v for k, v in _APPROACH_LEARN.items() if k != "reach"}, "task": "avoid"},
+)
+
+RECIPES = {r.name: r for r in (PAPER, APPROACH, QUICK, AVOID)}
 DEFAULT = "approach"
 
 
