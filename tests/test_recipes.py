@@ -9,14 +9,15 @@ from dreamjax.dream.train import DreamConfig
 from dreamjax.learn.common import LearnConfig
 from dreamjax.world.collect import CollectConfig
 
-# The command lines the recipes replace, as they were given in full before recipes existed.
+# The command lines the recipes replace, as they were given in full before recipes existed
+# (reach since changed from 0.9 to 0.6, docs/learning.md).
 APPROACH_COLLECT = "--episodes 250 --steps 20 --near-fraction 0.2 --far-fraction 0.5 --straight-fraction 0.4 --segmentation"
 APPROACH_MODEL = ("train.goal_pos_weight=1 train.kl_weight=0.01 train.target_weight=10 train.rollout_steps=8 "
                   "train.clip_norm=1000 train.batch=16 train.epochs=16 train.lr_decay_every=12 "
                   "train.target_pos_weight=3000 model.transition_residual=true train.goal_shapes_dream=true "
                   "train.goal_weight=100 train.target_view_weight=100 model.action_input=pose train.still_weight=50 "
                   "train.compose_weight=0.5 train.transition_epochs=8").split()
-APPROACH_LEARN = ("reach=0.9 rl.lr=0.001 rl.iterations=400 init_action=[0,19,0] init_std=0.1 rl.lam=1 "
+APPROACH_LEARN = ("reach=0.6 rl.lr=0.001 rl.iterations=400 init_action=[0,19,0] init_std=0.1 rl.lam=1 "
                   "rl.bootstrap=false cmaes.trajectories=32").split()
 
 
@@ -65,7 +66,7 @@ def test_overrides_and_given_fields_apply_on_top_and_the_default_is_approach():
     cfg = recipes.model_config(None, "d", ["train.epochs=3", "seed=5"])
     assert cfg.recipe == "approach" and cfg.train.epochs == 3 and cfg.seed == 5 and cfg.train.rollout_steps == 8
     cfg = recipes.learn_config("approach", ["rl.lr=0.01"], algo="cmaes", model="m")
-    assert cfg.algo == "cmaes" and cfg.rl.lr == 0.01 and cfg.reach == 0.9
+    assert cfg.algo == "cmaes" and cfg.rl.lr == 0.01 and cfg.reach == 0.6
     assert recipes.collect_config("approach", episodes=3).episodes == 3
 
 

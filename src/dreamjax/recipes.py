@@ -84,9 +84,12 @@ _APPROACH_MODEL = {
 
 # Actor-critic with a critic baseline (lambda = 1, no bootstrap at the horizon), the
 # actor starting near driving straight with a narrow sigma, goals counted only where
-# P agrees within 0.9 m, real starts; CMA-ES scores 32 dreams per candidate.
+# P agrees within 0.6 m (the centres of robot and target are 0.6-0.66 m apart at the
+# goal's 20 cm gap: the robot stops inside it; with 0.9 it stopped 21-32 cm short in
+# a third of the trials, docs/learning.md), real starts; CMA-ES scores 32 dreams per
+# candidate.
 _APPROACH_LEARN = {
-    "algo": "actor-critic", "starts": "real", "reach": 0.9, "rl.lr": 0.001, "rl.iterations": 400,
+    "algo": "actor-critic", "starts": "real", "reach": 0.6, "rl.lr": 0.001, "rl.iterations": 400,
     "init_action": (0.0, 19.0, 0.0), "init_std": 0.1, "rl.lam": 1.0, "rl.bootstrap": False,
     "cmaes.trajectories": 32,
 }
@@ -104,10 +107,11 @@ PAPER = Recipe(
 APPROACH = Recipe(
     name="approach",
     summary="the best approach pipeline: 5,000 actions with far starts and straight runs, the fvs_gsvpsc_t model",
-    doc="""Measured on office recordings of 5,000 actions (docs/learning.md): actor-critic
-    60.8% +- 6.1 offline over learner seeds 0-4 against constant forward's 44.2%, and
-    54-63% online at seen targets against 30%. Its model's 24 epochs take about 15
-    minutes alone on a 2-core AMD EPYC with AVX-512 (docs/performance.md).""",
+    doc="""Measured on the approach quickstart's model (docs/learning.md), learner seeds
+    0-4: online 76.6% at seen targets (70-84%) against constant forward's 31%, 32.0% at
+    forty unfamiliar objects against 31%, offline 60.4% (56.0-62.8%) against 50.8%. Its
+    model's 24 epochs take about 15 minutes alone on a 2-core AMD EPYC with AVX-512
+    (docs/performance.md).""",
     collect=_APPROACH_COLLECT,
     model=_APPROACH_MODEL,
     learn=_APPROACH_LEARN,
