@@ -4,8 +4,9 @@
 
 records the recipe's random-action recording and a held-out one in the PyBullet
 office, trains the dreaming model, learns a policy for the recipe's task (approach
-unless the recipe says avoid) in its dream and the constant-forward baseline, evaluates both offline (dead reckoning from the held-out
-recording's frames) and online at seen and unseen targets, exports the policy and
+unless the recipe says avoid) in its dream and the constant-forward baseline,
+evaluates both offline (dead reckoning from the held-out recording's frames) and
+online at seen and unseen targets, exports the policy and
 drives a few online trials through ``dreamjax.robot`` (numpy only). A rerun reuses
 every finished stage, so an interrupted run loses nothing but the stage it was in
 (and the model and policy keep their own checkpoints inside that stage).
