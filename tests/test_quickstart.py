@@ -64,20 +64,27 @@ def test_quickstart_runs_every_stage_and_reuses_them(tiny_recipe, tmp_path, caps
     assert "holds a quickstart with --recipe tiny --seed 0" in capsys.readouterr().err
 
 
-def test_the_seed_and_the_recipes_task_reach_every_stage(tiny_recipe, tmp_path, monkeypatch, capsys):
-    """Seed 1 of an avoid recipe: every stage's seed, and the policy, its evaluations and
-    the printed table are the avoid task's."""
+def test_the_seed_and_the_recipes_task_and_world_reach_every_stage(tiny_recipe, tmp_path, monkeypatch, capsys):
+    """Seed 1 of an avoid recipe recorded with the pipe: every stage's seed; the policy,
+    its evaluations and the printed table are the avoid task's; both recordings and
+    every online evaluation have the pipe."""
     avoid = dataclasses.replace(TINY, name="tiny-avoid", learn={**{k: v for k, v in TINY.learn.items() if k != "reach"},
-                                                                "task": "avoid"})
+                                                                "task": "avoid"},
+                                collect={**TINY.collect, "obstacle": True})
     monkeypatch.setitem(recipes.RECIPES, "tiny-avoid", avoid)
     out = str(tmp_path / "qs1")
     assert main(["quickstart", "--out", out, "--recipe", "tiny-avoid", "--seed", "1", "--quiet"]) == 0
     printed = capsys.readouterr().out
     s = json.load(open(os.path.join(out, "summary.json")))
-    assert s["task"] == "avoid" and "avoid success" in printed and "mean final gap" in printed
+    assert s["task"] == "avoid" and "avoid success (pipe)" in printed and "mean final gap" in printed
+    assert s["obstacle"] and json.load(open(s["robot"]["result"]))["obstacle"]
+    for rec in (s["recording"], s["eval_recording"]):
+        assert json.load(open(os.path.join(rec, "manifest.json")))["settings"]["obstacle"]
     for folder in (s["policy"], s["constant"]):
         assert json.load(open(os.path.join(folder, "config.json")))["config"]["task"] == "avoid"
-        assert json.load(open(os.path.join(folder, "eval_online_unseen.json")))["task"] == "avoid"
+        for where in ("seen", "unseen"):
+            online = json.load(open(os.path.join(folder, f"eval_online_{where}.json")))
+            assert online["task"] == "avoid" and online["obstacle"]
     assert all(d >= 0 for r in s["distance_m"].values() for d in r.values())
     manifest = json.load(open(os.path.join(s["recording"], "manifest.json")))
     assert manifest["settings"]["seed"] == 1

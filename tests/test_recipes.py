@@ -62,6 +62,13 @@ def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid():
     assert recipes.learn_config("avoid", model="m") == dataclasses.replace(by_hand, recipe="avoid")
 
 
+def test_obstacle_recipe_is_the_approach_pipeline_recorded_with_the_pipe():
+    assert recipes.collect_config("obstacle") == dataclasses.replace(recipes.collect_config("approach"), obstacle=True)
+    assert recipes.model_config("obstacle", "d") == dataclasses.replace(recipes.model_config("approach", "d"),
+                                                                         recipe="obstacle")
+    assert recipes.learn_config("obstacle") == dataclasses.replace(recipes.learn_config("approach"), recipe="obstacle")
+
+
 def test_overrides_and_given_fields_apply_on_top_and_the_default_is_approach():
     cfg = recipes.model_config(None, "d", ["train.epochs=3", "seed=5"])
     assert cfg.recipe == "approach" and cfg.train.epochs == 3 and cfg.seed == 5 and cfg.train.rollout_steps == 8
@@ -71,7 +78,7 @@ def test_overrides_and_given_fields_apply_on_top_and_the_default_is_approach():
 
 
 @pytest.mark.parametrize("call, message", [
-    (lambda: recipes.get("fast"), "unknown recipe 'fast'; known recipes: paper, approach, quick, avoid"),
+    (lambda: recipes.get("fast"), "unknown recipe 'fast'; known recipes: paper, approach, quick, avoid, obstacle"),
     (lambda: recipes.model_config("paper", "d", ["recipe=approach"]), "chosen with --recipe"),
     (lambda: recipes.model_config("paper", "d", ["train.epoch=1"]), "unknown config field 'train.epoch'"),
 ])
@@ -92,7 +99,7 @@ def test_recipes_command_lists_each_with_its_differing_fields(capsys):
     out = capsys.readouterr().out
     lines = out.splitlines()
     heads = [l for l in lines if not l.startswith(" ")]
-    assert [h.split(":")[0] for h in heads] == ["paper", "approach (default)", "quick", "avoid"]
+    assert [h.split(":")[0] for h in heads] == ["paper", "approach (default)", "quick", "avoid", "obstacle"]
     assert "no field differs" in out and "train.rollout_steps=8" in out and "model.state_channels=128" in out
     assert "init_action=[0,19,0]" in out and "segmentation=true" in out
 

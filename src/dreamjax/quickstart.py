@@ -6,12 +6,13 @@ records the recipe's random-action recording and a held-out one in the PyBullet
 office, trains the dreaming model, learns a policy for the recipe's task (approach
 unless the recipe says avoid) in its dream and the constant-forward baseline,
 evaluates both offline (dead reckoning from the held-out recording's frames) and
-online at seen and unseen targets, exports the policy and
+online at seen and unseen targets (in the obstacle world where the recipe records
+there), exports the policy and
 drives a few online trials through ``dreamjax.robot`` (numpy only). A rerun reuses
 every finished stage, so an interrupted run loses nothing but the stage it was in
 (and the model and policy keep their own checkpoints inside that stage).
 
-``<out>/summary.json`` holds the paths (``recording``, ``model``, ``policy``,
+``<out>/summary.json`` holds the recipe, seed, task and ``obstacle``, the paths (``recording``, ``model``, ``policy``,
 ``export``, ...), ``minutes``, each stage's minutes, and in ``success``, for
 ``policy`` and ``constant``, the ``offline``, ``online_seen`` and ``online_unseen``
 success rates (``distance_m`` the same evaluations' mean final gaps, in metres).
@@ -108,7 +109,8 @@ def quickstart(out: str, recipe: str = "quick", seed: int = 0, progress: bool = 
     collect.collect(p.recording, ccfg, progress=progress)
     eval_cfg = collect.CollectConfig(episodes=ecfg.eval_episodes, steps=ecfg.eval_steps,
                                      seed=seed + ecfg.eval_seed_offset, near_fraction=ecfg.eval_near_fraction,
-                                     image_size=ccfg.image_size, segmentation=ccfg.segmentation)
+                                     image_size=ccfg.image_size, segmentation=ccfg.segmentation,
+                                     obstacle=ccfg.obstacle)
     collect.collect(p.eval_recording, eval_cfg, progress=progress)
     done("recording")
 
@@ -127,31 +129,34 @@ def quickstart(out: str, recipe: str = "quick", seed: int = 0, progress: bool = 
         lrun.learn(folder, lcfg, resume=os.path.exists(os.path.join(folder, "config.json")), progress=progress)
     done("policy")
 
-    stage(4, "evaluate", f"evaluating offline ({ecfg.offline_trials} trials) and online at seen and unseen targets "
-                         f"({ecfg.online_trials} trials each), the policy and constant forward")
+    world = " in the obstacle world" if ccfg.obstacle else ""
+    stage(4, "evaluate", f"evaluating offline ({ecfg.offline_trials} trials) and online{world} at seen and unseen "
+                         f"targets ({ecfg.online_trials} trials each), the policy and constant forward")
     results = {}
     for name, folder in (("policy", p.policy), ("constant", p.constant)):
         results[name] = {
             "offline": _evaluation(folder, "offline", ecfg.offline_trials, seed, progress,
                                    os.path.join(folder, "eval_offline.json"), data_root=p.eval_recording),
             "online_seen": _evaluation(folder, "online", ecfg.online_trials, seed, progress,
-                                       os.path.join(folder, "eval_online_seen.json"), targets=office.SEEN_TARGETS),
+                                       os.path.join(folder, "eval_online_seen.json"), targets=office.SEEN_TARGETS,
+                                       obstacle=ccfg.obstacle),
             "online_unseen": _evaluation(folder, "online", ecfg.online_trials, seed, progress,
                                          os.path.join(folder, "eval_online_unseen.json"),
-                                         targets=office.UNSEEN_TARGETS),
+                                         targets=office.UNSEEN_TARGETS, obstacle=ccfg.obstacle),
         }
     done("evaluate")
 
     stage(5, "export", f"exporting the policy and driving {ROBOT_TRIALS} online trials through dreamjax.robot")
     export.export(p.policy, p.export)
-    robot = _evaluation(p.policy, "online", ROBOT_TRIALS, seed, progress, p.robot, export=p.export)
+    robot = _evaluation(p.policy, "online", ROBOT_TRIALS, seed, progress, p.robot, export=p.export,
+                        obstacle=ccfg.obstacle)
     model, params, _ = train.load_run(p.model)
     draw.save(p.dreams, pictures.dream_picture(model, params, data.load(p.eval_recording), steps=DREAM_STEPS,
                                                rows=2, seed=seed))
     done("export")
 
     summary = {
-        "recipe": recipe, "seed": seed, "algo": algo, "task": task,
+        "recipe": recipe, "seed": seed, "algo": algo, "task": task, "obstacle": ccfg.obstacle,
         "minutes": (time.perf_counter() - t_start) / 60, "stage_minutes": minutes,
         "recording": p.recording, "eval_recording": p.eval_recording, "model": p.model, "policy": p.policy,
         "constant": p.constant, "export": p.export,
@@ -169,7 +174,8 @@ def format_summary(s: dict) -> str:
     """The results table the quickstart prints."""
     rows = [("policy (" + s["algo"] + ")", s["success"]["policy"]), ("constant forward", s["success"]["constant"])]
     task = s.get("task", "approach")
-    lines = [f"{task + ' success':<24} {'offline':>8} {'online seen':>12} {'online unseen':>14}"]
+    head = task + " success" + (" (pipe)" if s.get("obstacle") else "")
+    lines = [f"{head:<24} {'offline':>8} {'online seen':>12} {'online unseen':>14}"]
     for name, r in rows:
         lines.append(f"{name:<24} {100 * r['offline']:>7.1f}% {100 * r['online_seen']:>11.1f}% "
                      f"{100 * r['online_unseen']:>13.1f}%")

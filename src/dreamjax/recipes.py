@@ -148,7 +148,20 @@ AVOID = Recipe(
     learn={**{k: v for k, v in _APPROACH_LEARN.items() if k != "reach"}, "task": "avoid"},
 )
 
-RECIPES = {r.name: r for r in (PAPER, APPROACH, QUICK, AVOID)}
+OBSTACLE = Recipe(
+    name="obstacle",
+    summary="approaching the target past a standing pipe (paper Table VIII): the approach recipe, recorded and evaluated with the pipe",
+    doc="""The approach recipe's collection with ``obstacle`` (every episode places a
+    standing pipe on the robot-target segment, partly hiding the target), its model and
+    learner; the quickstart evaluates it online in the same world. Offline success
+    dead-reckons from the held-out recording's frames and does not see the pipe.
+    Measured in docs/learning.md ("The obstacle world").""",
+    collect={**_APPROACH_COLLECT, "obstacle": True},
+    model=_APPROACH_MODEL,
+    learn=_APPROACH_LEARN,
+)
+
+RECIPES = {r.name: r for r in (PAPER, APPROACH, QUICK, AVOID, OBSTACLE)}
 DEFAULT = "approach"
 
 
