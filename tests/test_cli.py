@@ -57,6 +57,16 @@ def test_bad_input_is_an_error_message_not_a_traceback(tmp_path, capsys):
         main(["collect", "--out", str(tmp_path / "o"), "--far-gap", "3m"])
     assert "give two distances in metres as LO,HI, got '3m'" in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "o")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    for weights in (str(tmp_path / "none.npz"), str(bad)):
+        assert main(["collect", "--out", str(tmp_path / "o"), "--policy", weights, "--quiet"]) == 2
+        assert os.path.splitext(weights)[0] in capsys.readouterr().err  # the weights or their .json
+    assert main(["collect", "--out", str(tmp_path / "o"), "--policy-share", "1.5", "--quiet"]) == 2
+    assert "policy_share must be in [0, 1], got 1.5" in capsys.readouterr().err
+    assert main(["merge", "--out", str(tmp_path / "m"), str(tmp_path / "none"), str(tmp_path / "none")]) == 2
+    assert "recording folder not found" in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "o") and not os.path.exists(tmp_path / "m")
 
 
 def test_evaluate_model_and_dream_on_a_trained_run(tiny_run, tmp_path, capsys):

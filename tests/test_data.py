@@ -204,3 +204,28 @@ def test_windows_stay_inside_one_episode(tiny_recording):
     assert sum(len(b[0]) for b in rec.batches(5, seed=0, k=4)) == len(starts)
     with pytest.raises(ValueError, match="window length"):
         rec.window_pairs(0)
+
+
+def test_merge_holds_every_episode_in_order_and_refuses_parts_that_disagree(tiny_recording, seg_recording, tmp_path):
+    out = str(tmp_path / "both")
+    m = data.merge(out, [tiny_recording, tiny_recording])
+    a, both = data.load(tiny_recording), data.load(out)
+    assert m["episodes"] == 6 and [p["episodes"] for p in m["parts"]] == [3, 3] and "stats" not in m
+    assert np.array_equal(both.images, np.concatenate([a.images, a.images]))
+    assert np.array_equal(both.actions, np.concatenate([a.actions, a.actions]))
+    assert both.manifest["target_names"] == a.manifest["target_names"]
+    assert not os.path.exists(out + ".partial")
+    with pytest.raises(data.RecordingError, match="exists; merge writes a new recording"):
+        data.merge(out, [tiny_recording, tiny_recording])
+    with pytest.raises(data.RecordingError, match="segmentation_classes None differs"):
+        data.merge(str(tmp_path / "x"), [seg_recording, tiny_recording])
+    with pytest.raises(ValueError, match="two or more"):
+        data.merge(str(tmp_path / "x"), [tiny_recording])
+    assert not os.path.exists(str(tmp_path / "x"))
+
+
+def test_merge_validates_every_episode_before_writing(rec_copy, tiny_recording, tmp_path):
+    rewrite(rec_copy, 2, actions=np.full((6, 3), np.nan, np.float32))
+    with pytest.raises(data.RecordingError, match="episode_00002.npz"):
+        data.merge(str(tmp_path / "m"), [tiny_recording, rec_copy])
+    assert not os.path.exists(str(tmp_path / "m")) and not os.path.exists(str(tmp_path / "m.partial"))

@@ -9,6 +9,7 @@ import sys
 import numpy as np
 
 from dreamjax.__main__ import main
+from dreamjax.robot import Policy
 from tests.conftest import TINY_MODEL
 
 SAMPLE_FRAMES = os.path.join(os.path.dirname(__file__), "..", "data", "sample_robot", "frames")
@@ -60,3 +61,16 @@ def test_every_stage_end_to_end(tmp_path, capsys):
     assert len(rows) == len(os.listdir(SAMPLE_FRAMES))
     acts = np.array([[float(r["d_alpha_deg"]), float(r["d_v_cm"]), float(r["d_omega_deg"])] for r in rows])
     assert np.all(np.abs(acts[:, [0, 2]]) <= 30) and np.all((acts[:, 1] >= 0) & (acts[:, 1] <= 20))
+
+    # a second round: the exported policy drives a recording, merged beside the first
+    round2, both = str(tmp_path / "round2"), str(tmp_path / "both")
+    assert main(["collect", "--recipe", "approach", "--out", round2, "--episodes", "2", "--steps", "9", "--image-size",
+                 "32", "--targets", "duck,mug", "--seed", "3", "--policy", npz, "--policy-share", "1",
+                 "--quiet"]) == 0
+    driven = json.load(open(os.path.join(round2, "manifest.json")))
+    assert driven["settings"]["policy"] == npz and driven["stats"]["workers"] == 1
+    with np.load(os.path.join(round2, "episode_00000.npz")) as ep:
+        assert np.allclose(ep["actions"][0], Policy.load(npz).act(ep["images"][0], rgb=True)[0], atol=1e-4)
+    assert main(["merge", "--out", both, rec, round2]) == 0
+    assert "both: 6 episodes from" in capsys.readouterr().out
+    assert json.load(open(os.path.join(both, "manifest.json")))["episodes"] == 6

@@ -38,15 +38,30 @@ def cmd_collect(args):
                  targets=args.targets, obstacle=args.obstacle or None, actuation_noise=args.actuation_noise,
                  near_fraction=args.near_fraction, far_fraction=args.far_fraction, far_gap=args.far_gap,
                  smooth=args.smooth, straight_fraction=args.straight_fraction, straight_run=args.straight_run,
-                 segmentation=args.segmentation)
+                 segmentation=args.segmentation, policy=args.policy, policy_share=args.policy_share)
     cfg = recipes.collect_config(args.recipe, **{k: v for k, v in given.items() if v is not None})
-    m = collect.collect(args.out, cfg, workers=args.workers, progress=not args.quiet)
+    driver = None
+    if cfg.policy:
+        from dreamjax.robot import Policy
+
+        policy = Policy.load(cfg.policy)
+
+        def driver(image):
+            return policy.act(image, rgb=True)[0]
+    m = collect.collect(args.out, cfg, workers=args.workers, progress=not args.quiet, driver=driver)
     s = m["stats"]
     rate = s["frames_per_s_last_run"]
     print(f"{args.out}: {m['episodes']} episodes, {s['frames']} frames, {s['pairs']} actions; "
           f"goal frames {100 * s['goal_fraction']:.1f}% ({s['episodes_with_goal']} episodes reach a goal)")
     if rate:
         print(f"recorded at {rate:.0f} frames/s with {s['workers']} worker(s)")
+
+
+def cmd_merge(args):
+    from dreamjax import data
+
+    m = data.merge(args.out, args.recordings)
+    print(f"{args.out}: {m['episodes']} episodes from " + ", ".join(f"{p['root']} ({p['episodes']})" for p in m["parts"]))
 
 
 def cmd_import(args):
@@ -279,10 +294,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--segmentation", action=argparse.BooleanOptionalAction, default=None,
                    help="also record per-pixel class masks (room/furniture/target/obstacle), for the target-weighted "
                         "reconstruction and the occupancy baseline (approach: on; paper: off)")
+    p.add_argument("--policy", help="a second round: an exported policy (.npz, `dreamjax export`) drives the "
+                                    "episodes from the same starts, in one process")
+    p.add_argument("--policy-share", type=float,
+                   help="with --policy: the probability of the policy's action at each step, else the random one "
+                        "(default 0.7)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _recipe_argument(p, "default: approach; the options above replace its fields")
     p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser("merge", help="one recording from several (a second round beside the first)",
+                       description="Write a new recording holding every episode of the given ones, in order.")
+    p.add_argument("recordings", nargs="+", help="recording folders, e.g. data/round1 data/round2")
+    p.add_argument("--out", required=True, help="the new recording folder")
+    p.set_defaults(func=cmd_merge)
 
     p = sub.add_parser("import-recording", help="import a real robot's video/frames + CSVs",
                        description="Turn a robot's own recording into a dreamjax recording (one episode).")

@@ -204,6 +204,57 @@ def validate_episode(path: str, image_size, n_targets: int | None = None, n_clas
     return out
 
 
+# -- merging ------------------------------------------------------------------------
+MERGE_AGREE = ("source", "image_size", "target_names", "segmentation_classes")  # manifest fields parts share
+
+
+def merge(out: str, roots) -> dict:
+    """Write a new recording ``out`` holding every episode of ``roots`` in order (e.g. a
+    first, random round and a second one driven by a policy: the model trains on one
+    folder). The parts must agree on ``MERGE_AGREE`` and on the pipe (settings
+    ``obstacle``); the manifest is the first part's with ``episodes`` and ``parts``
+    (each root, its episode count and settings). Every episode is validated before
+    anything is written; the folder appears only when complete (written beside it
+    under ``.partial`` first). Returns the manifest."""
+    roots = list(roots)
+    if len(roots) < 2:
+        raise ValueError(f"merge needs two or more recordings, got {len(roots)}")
+    if os.path.exists(out):
+        raise RecordingError(f"{out} exists; merge writes a new recording (choose another --out)")
+    manifests = [read_manifest(r) for r in roots]
+    first = manifests[0]
+    for root, m in zip(roots[1:], manifests[1:]):
+        for key in MERGE_AGREE:
+            if m.get(key) != first.get(key):
+                raise RecordingError(f"{root}: {key} {m.get(key)!r} differs from {roots[0]}'s {first.get(key)!r}; "
+                                     "the parts of a merged recording must agree")
+        pipe = [bool(x.get("settings", {}).get("obstacle")) for x in (first, m)]
+        if pipe[0] != pipe[1]:
+            raise RecordingError(f"{root}: obstacle {pipe[1]} differs from {roots[0]}'s {pipe[0]}")
+    size = tuple(first["image_size"])
+    n_targets = len(first["target_names"]) if "target_names" in first else None
+    n_classes = len(first["segmentation_classes"]) if "segmentation_classes" in first else None
+    sources = [episode_path(r, i) for r, m in zip(roots, manifests) for i in range(m["episodes"])]
+    for path in sources:
+        validate_episode(path, size, n_targets, n_classes)
+    partial = out.rstrip(os.sep) + ".partial"
+    if os.path.isdir(partial):  # an interrupted merge's own leftovers
+        for name in os.listdir(partial):
+            os.remove(os.path.join(partial, name))
+    os.makedirs(partial, exist_ok=True)
+    for i, path in enumerate(sources):
+        with open(path, "rb") as f:
+            blob = f.read()
+        atomic_write(episode_path(partial, i), lambda f: f.write(blob))
+    manifest = {k: v for k, v in first.items() if k != "stats"}
+    manifest.update(created_by="dreamjax merge", episodes=len(sources),
+                    parts=[{"root": os.path.abspath(r), "episodes": m["episodes"], "settings": m.get("settings")}
+                           for r, m in zip(roots, manifests)])
+    write_json(os.path.join(partial, MANIFEST), manifest)
+    os.rename(partial, out)
+    return manifest
+
+
 # -- loading ------------------------------------------------------------------------
 @dataclasses.dataclass
 class Recording:

@@ -38,11 +38,11 @@ def test_interrupted_collection_resumes_to_the_complete_recording(tiny_recording
     real = collect.record_episode
     calls = []
 
-    def flaky(world, cfg, index):
+    def flaky(world, cfg, index, driver=None):
         if len(calls) == 2:
             raise KeyboardInterrupt
         calls.append(index)
-        return real(world, cfg, index)
+        return real(world, cfg, index, driver)
 
     monkeypatch.setattr(collect, "record_episode", flaky)
     with pytest.raises(KeyboardInterrupt):
@@ -54,7 +54,7 @@ def test_interrupted_collection_resumes_to_the_complete_recording(tiny_recording
 
     monkeypatch.setattr(collect, "record_episode", real)
     resumed = []
-    monkeypatch.setattr(collect, "record_episode", lambda w, c, i: resumed.append(i) or real(w, c, i))
+    monkeypatch.setattr(collect, "record_episode", lambda w, c, i, d=None: resumed.append(i) or real(w, c, i, d))
     collect.collect(root, TINY, workers=1, progress=False)
     assert resumed == [2]  # only the missing episode was recorded
     assert os.path.getmtime(data.episode_path(root, 0)) == before
@@ -150,3 +150,42 @@ def test_start_fractions_are_checked_and_far_starts_are_recorded():
     for bad in ((2.0, 1.0), (-1.0, 1.0), (1.0,)):
         with pytest.raises(ValueError, match="far_gap must be two distances"):
             collect.CollectConfig(far_gap=bad)
+
+
+def test_a_driver_takes_its_share_of_the_steps_and_the_rest_stay_the_random_ones(tiny_recording, tmp_path):
+    """A second round: where the driver acts, its action on the current frame is recorded
+    and executed; elsewhere the first round's random action; the same seed gives the same
+    driven recording; a driver without a policy named (or the reverse) is refused."""
+    seen = []
+
+    def driver(image):
+        seen.append(image.copy())
+        return np.array([7.0, 11.0, -5.0])
+
+    weights = str(tmp_path / "p.npz")
+    open(weights, "wb").write(b"weights")  # the manifest keeps the named policy's hash
+    cfg = dataclasses.replace(TINY, policy=weights, policy_share=0.5)
+    first, again = str(tmp_path / "driven"), str(tmp_path / "again")
+    with pytest.raises(ValueError, match="a driver is needed"):
+        collect.collect(first, cfg, progress=False)
+    with pytest.raises(ValueError, match="a driver is needed"):
+        collect.collect(first, TINY, progress=False, driver=driver)
+    collect.collect(first, cfg, progress=False, driver=driver)
+    collect.collect(again, cfg, progress=False, driver=driver)
+    m = json.load(open(os.path.join(first, data.MANIFEST)))
+    assert m["settings"]["policy"] == weights and len(m["policy_sha256"]) == 64
+    driven = np.concatenate([e["actions"] for e in arrays(first)])
+    random = np.concatenate([e["actions"] for e in arrays(tiny_recording)])
+    by_driver = np.all(driven == np.float32([7, 11, -5]), axis=1)
+    assert 0 < by_driver.sum() < len(driven) and len(seen) == 2 * by_driver.sum()
+    assert np.array_equal(driven[~by_driver], random[~by_driver])
+    assert seen[0].shape == (32, 32, 3) and seen[0].dtype == np.uint8
+    for a, b in zip(arrays(first), arrays(again)):
+        assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_a_driver_with_a_bad_action_is_stopped_naming_the_policy_episode_and_step(tmp_path):
+    open(tmp_path / "p.npz", "wb").write(b"weights")
+    cfg = dataclasses.replace(TINY, policy=str(tmp_path / "p.npz"), policy_share=1.0)
+    with pytest.raises(ValueError, match=r"p.npz: the driver's action at episode 0, step 0: non-finite d_v"):
+        collect.collect(str(tmp_path / "r"), cfg, progress=False, driver=lambda image: np.array([0, np.nan, 0]))

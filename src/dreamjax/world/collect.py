@@ -17,11 +17,20 @@ seen target takes, so with ``straight_fraction`` > 0 a two-state Markov chain
 switches the actions into runs of near-straight driving (mean run ``straight_run``
 steps; see :func:`random_actions`): a dream can only keep a target in view while
 driving at it if its transition was trained on such runs.
+
+A second round (``policy``): an exported policy drives the episodes from the same
+starts, each step taking the policy's action on the current frame with probability
+``policy_share`` and the episode's random action otherwise, so the dream also sees the
+states an approaching robot sees. The world cannot load a policy (it sits below the
+learners); the caller passes ``driver``, ``image uint8 (H, W, 3) -> action (3,)``
+(``python -m dreamjax collect --policy P.npz`` builds it with ``dreamjax.robot``), and
+a driven collection runs in one process.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import multiprocessing as mp
@@ -60,6 +69,8 @@ class CollectConfig:
     straight_fraction: float = 0.0  # share of the steps spent in straight driving runs, in [0, 1)
     straight_run: float = STRAIGHT_RUN  # mean length of a straight run in steps, >= 1
     segmentation: bool = False  # also record class masks (occupancy baseline, Table VIII)
+    policy: str = ""  # an exported policy (.npz) that drives the episodes (a second round), "" for none
+    policy_share: float = 0.7  # with ``policy``: the probability of its action at each step
 
     def __post_init__(self):
         if self.episodes < 1 or self.steps < 1:
@@ -75,6 +86,8 @@ class CollectConfig:
                 and self.near_fraction + self.far_fraction <= 1.0):
             raise ValueError(f"near_fraction and far_fraction must be in [0, 1] with a sum of at most 1, "
                              f"got {self.near_fraction} and {self.far_fraction}")
+        if not 0.0 <= self.policy_share <= 1.0:
+            raise ValueError(f"policy_share must be in [0, 1], got {self.policy_share}")
         if len(self.far_gap) != 2 or not 0.0 <= self.far_gap[0] < self.far_gap[1]:
             raise ValueError(f"far_gap must be two distances 0 <= lo < hi in metres, got {list(self.far_gap)}")
 
@@ -124,16 +137,24 @@ def random_actions(rng: np.random.Generator, steps: int, smooth: float = 0.0,
     return acts.astype(np.float32)
 
 
-def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int) -> dict:
-    """Record episode ``index``: a reset then ``cfg.steps`` random actions."""
+def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int, driver=None) -> dict:
+    """Record episode ``index``: a reset then ``cfg.steps`` random actions; with
+    ``driver`` (``image -> action``), each step the driver's action on the current frame
+    with probability ``cfg.policy_share`` (checked: finite, within the bounds), else the
+    random one."""
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, index]))
     u = rng.uniform()
     gap = (office.NEAR_GAP if u < cfg.near_fraction
            else cfg.far_gap if u < cfg.near_fraction + cfg.far_fraction else None)
     obs = world.reset(rng, gap=gap)
     acts = random_actions(rng, cfg.steps, cfg.smooth, cfg.straight_fraction, cfg.straight_run)
+    driven = rng.uniform(size=cfg.steps) < cfg.policy_share if driver is not None else np.zeros(cfg.steps, bool)
     images, poses, goal, classes = [obs.image], [obs.pose], [obs.goal], [obs.classes]
-    for a in acts:
+    for t in range(cfg.steps):
+        if driven[t]:
+            acts[t] = A.check(np.asarray(driver(obs.image), np.float32), f"{cfg.policy}: the driver's action at "
+                                                                         f"episode {index}, step {t}")
+        a = acts[t]
         obs = world.step(a)
         images.append(obs.image)
         poses.append(obs.pose)
@@ -186,6 +207,11 @@ def _manifest(cfg: CollectConfig, world: office.OfficeWorld, complete: bool, **e
     }
 
 
+def _sha256(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
 def _check_resumable(root: str, cfg: CollectConfig):
     """Refuse to mix settings: an existing manifest must describe the same content."""
     path = os.path.join(root, data.MANIFEST)
@@ -206,9 +232,14 @@ def _check_resumable(root: str, cfg: CollectConfig):
         raise data.RecordingError(f"{root} was recorded with other settings ({lines}); use another --out")
 
 
-def collect(root: str, cfg: CollectConfig, workers: int | None = None, progress: bool = True) -> dict:
+def collect(root: str, cfg: CollectConfig, workers: int | None = None, progress: bool = True,
+            driver=None) -> dict:
     """Record ``cfg.episodes`` episodes into ``root``, keeping valid episodes already
-    there (resume). Returns the final manifest."""
+    there (resume). ``driver``: the policy of ``cfg.policy`` as ``image -> action``
+    (required exactly when ``cfg.policy`` is set). Returns the final manifest."""
+    if bool(cfg.policy) != (driver is not None):
+        raise ValueError("a driver is needed exactly when the collection names a policy "
+                         f"(policy={cfg.policy!r}, driver {'given' if driver is not None else 'missing'})")
     _check_resumable(root, cfg)
     world = _make_world(cfg)  # before the folder: an unknown target leaves nothing behind
     os.makedirs(root, exist_ok=True)
@@ -223,9 +254,10 @@ def collect(root: str, cfg: CollectConfig, workers: int | None = None, progress:
             except data.RecordingError as e:
                 print(f"re-recording a damaged episode: {e}")
         todo.append(i)
-    data.write_json(os.path.join(root, data.MANIFEST), _manifest(cfg, world, complete=False))
+    driven = {"policy_sha256": _sha256(cfg.policy)} if cfg.policy else {}
+    data.write_json(os.path.join(root, data.MANIFEST), _manifest(cfg, world, complete=False, **driven))
     frames_per_episode = cfg.steps + 1
-    workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+    workers = 1 if driver is not None else max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
     t0 = time.perf_counter()
     bar = tqdm(total=len(todo) * frames_per_episode, unit="frame", desc=f"collect {root}", disable=not progress,
                initial=0, dynamic_ncols=True)
@@ -234,7 +266,7 @@ def collect(root: str, cfg: CollectConfig, workers: int | None = None, progress:
     try:
         if workers == 1:
             for i in todo:
-                ep = record_episode(world, cfg, i)
+                ep = record_episode(world, cfg, i, driver)
                 data.write_episode(data.episode_path(root, i), ep)
                 bar.update(frames_per_episode)
         else:
@@ -258,6 +290,6 @@ def collect(root: str, cfg: CollectConfig, workers: int | None = None, progress:
         "frames_per_s_last_run": rate,
         "workers": workers,
     }
-    manifest = _manifest(cfg, world, complete=True, stats=stats)
+    manifest = _manifest(cfg, world, complete=True, stats=stats, **driven)
     data.write_json(os.path.join(root, data.MANIFEST), manifest)
     return manifest
