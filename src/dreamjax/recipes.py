@@ -155,7 +155,9 @@ OBSTACLE = Recipe(
     standing pipe on the robot-target segment, partly hiding the target), its model and
     learner; the quickstart evaluates it online in the same world. Offline success
     dead-reckons from the held-out recording's frames and does not see the pipe.
-    Measured in docs/learning.md ("The obstacle world").""",
+    Measured at seed 0 (docs/learning.md, "The obstacle world"): online 12% at seen
+    targets against constant forward's 3%, offline 32.0% against 46.8%; the policy
+    drives straight into the pipe, far from the paper's 75%.""",
     collect={**_APPROACH_COLLECT, "obstacle": True},
     model=_APPROACH_MODEL,
     learn=_APPROACH_LEARN,
