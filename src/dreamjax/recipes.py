@@ -140,9 +140,10 @@ AVOID = Recipe(
     doc="""The approach recipe's recording and model (the goal detector that ends an
     approach is the collision an avoider must not reach) and its actor-critic learner
     for the avoid task (paper Section 6.3), without ``reach`` (an approach term).
-    Measured at learner seed 0 on the approach quickstart's model (docs/learning.md):
-    online 79% of trials at seen targets never within 20 cm (mean final gap 2.05 m)
-    against constant forward's 48%, offline 83% against 36%.""",
+    Measured at learner seeds 0 and 1 on the approach quickstart's model
+    (docs/learning.md): online 79% and 73% of trials at seen targets never within 20 cm
+    (mean final gaps 2.05 and 1.86 m) against constant forward's 48%, offline 83% and
+    84.2% against 36%.""",
     collect=_APPROACH_COLLECT,
     model=_APPROACH_MODEL,
     learn={**{k: v for k, v in _APPROACH_LEARN.items() if k != "reach"}, "task": "avoid"},
