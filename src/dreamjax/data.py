@@ -208,6 +208,14 @@ def validate_episode(path: str, image_size, n_targets: int | None = None, n_clas
 MERGE_AGREE = ("source", "image_size", "target_names", "segmentation_classes")  # manifest fields parts share
 
 
+def _episode_checks(manifest: dict) -> tuple:
+    """(image size, number of targets or None, number of classes or None): what
+    :func:`validate_episode` checks each episode of a recording with this manifest against."""
+    return (tuple(manifest["image_size"]),
+            len(manifest["target_names"]) if "target_names" in manifest else None,
+            len(manifest["segmentation_classes"]) if "segmentation_classes" in manifest else None)
+
+
 def merge(out: str, roots) -> dict:
     """Write a new recording ``out`` holding every episode of ``roots`` in order (e.g. a
     first, random round and a second one driven by a policy: the model trains on one
@@ -223,20 +231,18 @@ def merge(out: str, roots) -> dict:
         raise RecordingError(f"{out} exists; merge writes a new recording (choose another --out)")
     manifests = [read_manifest(r) for r in roots]
     first = manifests[0]
+
+    def shared(m: dict) -> dict:
+        return {**{k: m.get(k) for k in MERGE_AGREE}, "obstacle": bool(m.get("settings", {}).get("obstacle"))}
+
     for root, m in zip(roots[1:], manifests[1:]):
-        for key in MERGE_AGREE:
-            if m.get(key) != first.get(key):
-                raise RecordingError(f"{root}: {key} {m.get(key)!r} differs from {roots[0]}'s {first.get(key)!r}; "
+        for key, value in shared(m).items():
+            if value != shared(first)[key]:
+                raise RecordingError(f"{root}: {key} {value!r} differs from {roots[0]}'s {shared(first)[key]!r}; "
                                      "the parts of a merged recording must agree")
-        pipe = [bool(x.get("settings", {}).get("obstacle")) for x in (first, m)]
-        if pipe[0] != pipe[1]:
-            raise RecordingError(f"{root}: obstacle {pipe[1]} differs from {roots[0]}'s {pipe[0]}")
-    size = tuple(first["image_size"])
-    n_targets = len(first["target_names"]) if "target_names" in first else None
-    n_classes = len(first["segmentation_classes"]) if "segmentation_classes" in first else None
     sources = [episode_path(r, i) for r, m in zip(roots, manifests) for i in range(m["episodes"])]
     for path in sources:
-        validate_episode(path, size, n_targets, n_classes)
+        validate_episode(path, *_episode_checks(first))
     partial = out.rstrip(os.sep) + ".partial"
     if os.path.isdir(partial):  # an interrupted merge's own leftovers
         for name in os.listdir(partial):
@@ -418,12 +424,9 @@ ACTION_FIELDS = ("action", "more_actions")  # its action fields
 def load(root: str) -> Recording:
     """Validate the recording at ``root`` (manifest and every episode) and load it."""
     manifest = read_manifest(root)
-    size = tuple(manifest["image_size"])
-    n_targets = len(manifest["target_names"]) if "target_names" in manifest else None
-    n_classes = len(manifest["segmentation_classes"]) if "segmentation_classes" in manifest else None
     if manifest["episodes"] < 1:
         raise RecordingError(f"{os.path.join(root, MANIFEST)}: the recording has no episodes")
-    parts = [validate_episode(episode_path(root, i), size, n_targets, n_classes) for i in range(manifest["episodes"])]
+    parts = [validate_episode(episode_path(root, i), *_episode_checks(manifest)) for i in range(manifest["episodes"])]
     lengths = np.array([len(ep["images"]) for ep in parts])
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     has_poses = all("poses" in ep for ep in parts)

@@ -7,15 +7,16 @@ office, trains the dreaming model, learns a policy for the recipe's task (approa
 unless the recipe says avoid) in its dream and the constant-forward baseline,
 evaluates both offline (dead reckoning from the held-out recording's frames) and
 online at seen and unseen targets (in the obstacle world where the recipe records
-there), exports the policy and
-drives a few online trials through ``dreamjax.robot`` (numpy only). A rerun reuses
-every finished stage, so an interrupted run loses nothing but the stage it was in
-(and the model and policy keep their own checkpoints inside that stage).
+there), exports the policy and drives a few online trials through ``dreamjax.robot``
+(numpy only). A rerun reuses every finished stage, so an interrupted run loses nothing
+but the stage it was in (and the model and policy keep their own checkpoints inside
+that stage).
 
-``<out>/summary.json`` holds the recipe, seed, task and ``obstacle``, the paths (``recording``, ``model``, ``policy``,
-``export``, ...), ``minutes``, each stage's minutes, and in ``success``, for
-``policy`` and ``constant``, the ``offline``, ``online_seen`` and ``online_unseen``
-success rates (``distance_m`` the same evaluations' mean final gaps, in metres).
+``<out>/summary.json`` holds the recipe, seed, task and ``obstacle``, the paths
+(``recording``, ``model``, ``policy``, ``export``, ...), ``minutes``, each stage's
+minutes, and in ``success``, for ``policy`` and ``constant``, the ``offline``,
+``online_seen`` and ``online_unseen`` success rates (``distance_m`` the same
+evaluations' mean final gaps, in metres).
 """
 
 from __future__ import annotations
@@ -129,8 +130,9 @@ def quickstart(out: str, recipe: str = "quick", seed: int = 0, progress: bool = 
         lrun.learn(folder, lcfg, resume=os.path.exists(os.path.join(folder, "config.json")), progress=progress)
     done("policy")
 
-    world = " in the obstacle world" if ccfg.obstacle else ""
-    stage(4, "evaluate", f"evaluating offline ({ecfg.offline_trials} trials) and online{world} at seen and unseen "
+    world = {"obstacle": ccfg.obstacle}  # every online evaluation runs in the recording's world
+    where = " in the obstacle world" if ccfg.obstacle else ""
+    stage(4, "evaluate", f"evaluating offline ({ecfg.offline_trials} trials) and online{where} at seen and unseen "
                          f"targets ({ecfg.online_trials} trials each), the policy and constant forward")
     results = {}
     for name, folder in (("policy", p.policy), ("constant", p.constant)):
@@ -139,17 +141,16 @@ def quickstart(out: str, recipe: str = "quick", seed: int = 0, progress: bool = 
                                    os.path.join(folder, "eval_offline.json"), data_root=p.eval_recording),
             "online_seen": _evaluation(folder, "online", ecfg.online_trials, seed, progress,
                                        os.path.join(folder, "eval_online_seen.json"), targets=office.SEEN_TARGETS,
-                                       obstacle=ccfg.obstacle),
+                                       **world),
             "online_unseen": _evaluation(folder, "online", ecfg.online_trials, seed, progress,
                                          os.path.join(folder, "eval_online_unseen.json"),
-                                         targets=office.UNSEEN_TARGETS, obstacle=ccfg.obstacle),
+                                         targets=office.UNSEEN_TARGETS, **world),
         }
     done("evaluate")
 
     stage(5, "export", f"exporting the policy and driving {ROBOT_TRIALS} online trials through dreamjax.robot")
     export.export(p.policy, p.export)
-    robot = _evaluation(p.policy, "online", ROBOT_TRIALS, seed, progress, p.robot, export=p.export,
-                        obstacle=ccfg.obstacle)
+    robot = _evaluation(p.policy, "online", ROBOT_TRIALS, seed, progress, p.robot, export=p.export, **world)
     model, params, _ = train.load_run(p.model)
     draw.save(p.dreams, pictures.dream_picture(model, params, data.load(p.eval_recording), steps=DREAM_STEPS,
                                                rows=2, seed=seed))

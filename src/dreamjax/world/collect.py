@@ -154,8 +154,7 @@ def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int, dr
         if driven[t]:
             acts[t] = A.check(np.asarray(driver(obs.image), np.float32), f"{cfg.policy}: the driver's action at "
                                                                          f"episode {index}, step {t}")
-        a = acts[t]
-        obs = world.step(a)
+        obs = world.step(acts[t])
         images.append(obs.image)
         poses.append(obs.pose)
         goal.append(obs.goal)
