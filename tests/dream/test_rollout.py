@@ -101,6 +101,19 @@ def test_shaping_adds_w_times_the_change_of_h_on_each_taken_step():
         R.rollout(SoftModel(), None, forward, None, make_key(0), s0, horizon=4, task="avoid", shaping=1.0)
 
 
+def test_turn_charges_each_taken_step_its_rotations_in_both_tasks():
+    """turn w: r_t - w (|d_alpha| + |d_omega|) / 30 on the steps taken, nothing after
+    the end; open-loop actions (one trajectory turning 30 and -15 degrees, one straight)."""
+    s0 = jnp.array([[0.0, 3.0], [0.0, 9.0]])
+    acts = jnp.broadcast_to(jnp.array([[[30.0, 10.0, -15.0]], [[0.0, 20.0, 0.0]]]), (2, 4, 3))
+    d = R.rollout(CountingModel(), None, None, None, make_key(0), s0, actions=acts, turn=2.0)
+    np.testing.assert_allclose(d.rewards, [[-4.0, -4.0, 97.0, 0.0], [-1.0] * 4], atol=1e-5)
+    avoid = R.rollout(CountingModel(), None, None, None, make_key(0), s0, actions=acts, task="avoid", turn=2.0)
+    plain = R.rollout(CountingModel(), None, None, None, make_key(0), s0, actions=acts, task="avoid")
+    np.testing.assert_allclose(avoid.rewards - plain.rewards, [[-3.0, -3.0, -3.0, 0.0], [0.0] * 4], atol=1e-5)
+    np.testing.assert_allclose(R.turn_cost(acts[:, 0]), [1.5, 0.0])
+
+
 def test_reach_counts_a_goal_only_where_the_target_head_agrees():
     """reach d: H's goal counts only where P puts the target in view within d metres
     (P's unit is TARGET_SCALE_M); elsewhere the dream goes on as if H had not fired."""

@@ -209,6 +209,24 @@ def test_shaping_reaches_each_learners_dreamed_return(algo):
         assert out[1e3]["length"] == out[0.0]["length"] and out[1e3]["goal_rate"] == out[0.0]["goal_rate"]
 
 
+@pytest.mark.parametrize("algo", ["reinforce", "cmaes"])
+def test_turn_lowers_each_learners_dreamed_return(algo):
+    """turn w: the same dream (same key, same first policy), every return lower by the
+    rotations' cost, for the gradient learners and CMA-ES alike."""
+    from dreamjax.learn import cmaes, reinforce
+    from dreamjax.rng import make_key
+
+    model, mparams, s0 = _untrained_model()
+    maker = reinforce.make if algo == "reinforce" else cmaes.make
+    out = {}
+    for w in (0.0, 10.0):
+        learner = maker(model, mparams, cfg("unused", algo, f"turn={w}"))
+        _, out[w] = jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0)
+    assert out[10.0]["return"] < out[0.0]["return"] - 0.1
+    if algo == "reinforce":
+        assert out[10.0]["length"] == out[0.0]["length"] and out[10.0]["goal_rate"] == out[0.0]["goal_rate"]
+
+
 @pytest.mark.parametrize("algo", ["actor-critic", "cmaes"])
 def test_aim_lowers_each_dreamed_return_by_the_bearing_cost(algo):
     """aim w with a target head: the same dream (same key, same first policy), every
@@ -339,6 +357,8 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
         with pytest.raises(run.LearnError, match=f"{name}=1 needs the target head's in-view output \\(train the model with --set train.target_pos"):
             run.learn(str(tmp_path / name), cfg(tiny_run, "reinforce", f"{name}=1"), progress=False)
         assert not os.path.exists(tmp_path / name)
+    with pytest.raises(ValueError, match="turn must be >= 0"):
+        cfg(tiny_run, "reinforce", "turn=-0.5")
     with pytest.raises(ValueError, match="view_starts=true needs real starts .*; got starts=random"):
         cfg(tiny_run, "reinforce", "starts=random", "view_starts=true")
     with pytest.raises(run.LearnError, match="view_starts=true needs the target head's in-view output"):

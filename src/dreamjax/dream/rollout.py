@@ -44,6 +44,12 @@ For far targets the dream's detector rarely fires within T steps, and every such
 trajectory earns the same -T without it (beyond the paper; measured in docs/learning.md).
 H is the detector's own probability here, before ``reach`` asks P.
 
+With ``turn`` w > 0 every step also pays w (|d_alpha| + |d_omega|) / 30 degrees, a
+control cost on the two rotations (as the control costs of MuJoCo's locomotion
+tasks). Learners otherwise settle, seed by seed, on large opposite rotations (turn 19
+degrees, drive, turn back 25) that the dream scores as well as driving nearly straight
+and the world does not (measured in docs/learning.md; beyond the paper).
+
 With ``noise`` sigma (*state) each step is a sample, s_t+1 = f(s_t, a_t) + sigma eps,
 eps ~ N(0, 1): a harder dream, whose policies cannot lean on the transition's exact
 predictions (World Models' temperature, Ha & Schmidhuber 2018; beyond the paper).
@@ -66,6 +72,7 @@ TASKS = ("approach", "avoid")
 STARTS = ("random", "real", "combined")
 GOAL_THRESHOLD = 0.5
 GOAL_REWARD = 100.0
+TURN_UNIT_DEG = 30.0  # the turn cost's unit: the largest rotation (actions.HIGH)
 
 
 def check_task(task: str) -> str:
@@ -79,6 +86,11 @@ def reward(task: str, hit, action):
     if task == "approach":
         return jnp.where(hit, GOAL_REWARD, -1.0)
     return action[..., 1] / 100.0 - GOAL_REWARD * hit
+
+
+def turn_cost(action):
+    """(B,) (|d_alpha| + |d_omega|) / TURN_UNIT_DEG of physical actions (B, 3)."""
+    return (jnp.abs(action[..., 0]) + jnp.abs(action[..., 2])) / TURN_UNIT_DEG
 
 
 def agreed_goal(model: DreamingModel, params, s, g, reach: float):
@@ -128,7 +140,7 @@ class Dream(NamedTuple):
 def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizon: int = 30,
             task: str = "approach", actions=None, terminate: bool = True, keep_states: bool = False,
             penalty: float = 0.0, aim: float = 0.0, reach: float = 0.0, shaping: float = 0.0,
-            noise=None) -> Dream:
+            turn: float = 0.0, noise=None) -> Dream:
     """Dream B trajectories from s0 (B, *state).
 
     ``policy(policy_params, key, s) -> (actions (B, 3) physical, u (B, 3))``; or
@@ -137,7 +149,8 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
     ``penalty`` lambda subtracts lambda u_t from every step's reward, ``aim`` w the
     aiming cost of :func:`aim_cost` (approach only); ``reach`` d > 0 counts a goal only
     where P agrees (:func:`agreed_goal`); ``shaping`` w adds w [H(s_t+1) - H(s_t)] to
-    every step's reward (approach only); ``noise`` sigma (*state) adds sigma eps to every
+    every step's reward (approach only); ``turn`` w subtracts w :func:`turn_cost` of
+    every step's action; ``noise`` sigma (*state) adds sigma eps to every
     predicted state (the module's docstring).
     """
     check_task(task)
@@ -177,6 +190,8 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
             r = r - aim * aim_cost(model, params, s_next)
         if shaping:
             r = r + shaping * (h_next - h)
+        if turn:
+            r = r - turn * turn_cost(a)
         r = r * m
         alive_next = alive & ~hit if terminate else alive
         keep = alive.reshape((b,) + (1,) * (s.ndim - 1))

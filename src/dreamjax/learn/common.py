@@ -113,6 +113,8 @@ class LearnConfig:
     the target in view within d m (``dream.rollout.agreed_goal``; beyond the paper);
     ``shaping`` w, approach, the potential-based shaping w [H(s_t+1) - H(s_t)] of
     every dreamed step of those learners (``dream.rollout``; beyond the paper);
+    ``turn`` w, the control cost w (|d_alpha| + |d_omega|) / 30 degrees of every
+    dreamed step of those learners (``dream.rollout.turn_cost``; beyond the paper);
     ``init_action`` (d_alpha, d_v, d_omega), the mean action the actor of REINFORCE,
     actor-critic and CMA-ES starts from (``policy.init_actor``; empty: the bounds'
     midpoint, (0, 10, 0); beyond the paper); ``view_starts``, with a model whose target
@@ -138,6 +140,7 @@ class LearnConfig:
     aim: float = 0.0
     reach: float = 0.0
     shaping: float = 0.0
+    turn: float = 0.0
     init_action: tuple[float, ...] = ()
     init_std: float = P.INIT_STD
     view_starts: bool = False
@@ -153,7 +156,7 @@ class LearnConfig:
         R.check_task(self.task)
         if self.starts not in R.STARTS:
             raise ValueError(f"starts must be one of {R.STARTS}, got {self.starts!r}")
-        for name in ("penalty", "aim", "reach", "shaping", "noise"):
+        for name in ("penalty", "aim", "reach", "shaping", "turn", "noise"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         check_reward_needs(self)
@@ -178,7 +181,8 @@ class LearnConfig:
     @property
     def rewards(self) -> dict:
         """The reward terms beyond the paper's, as ``dream.rollout``'s keywords."""
-        return {"penalty": self.penalty, "aim": self.aim, "reach": self.reach, "shaping": self.shaping}
+        return {"penalty": self.penalty, "aim": self.aim, "reach": self.reach, "shaping": self.shaping,
+                "turn": self.turn}
 
     @property
     def updates(self) -> int:
