@@ -62,11 +62,12 @@ def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid():
     assert recipes.learn_config("avoid", model="m") == dataclasses.replace(by_hand, recipe="avoid")
 
 
-def test_obstacle_recipe_is_the_approach_pipeline_recorded_with_the_pipe():
+def test_obstacle_recipe_is_the_approach_pipeline_recorded_with_the_pipe_exploring_wider():
     assert recipes.collect_config("obstacle") == dataclasses.replace(recipes.collect_config("approach"), obstacle=True)
     assert recipes.model_config("obstacle", "d") == dataclasses.replace(recipes.model_config("approach", "d"),
                                                                          recipe="obstacle")
-    assert recipes.learn_config("obstacle") == dataclasses.replace(recipes.learn_config("approach"), recipe="obstacle")
+    assert recipes.learn_config("obstacle") == dataclasses.replace(recipes.learn_config("approach"), recipe="obstacle",
+                                                                   init_std=0.5)
 
 
 def test_overrides_and_given_fields_apply_on_top_and_the_default_is_approach():

@@ -151,17 +151,19 @@ AVOID = Recipe(
 
 OBSTACLE = Recipe(
     name="obstacle",
-    summary="approaching the target past a standing pipe (paper Table VIII): the approach recipe, recorded and evaluated with the pipe",
+    summary="approaching the target past a standing pipe (paper Table VIII): the approach recipe, recorded and evaluated with the pipe, its learner exploring wider",
     doc="""The approach recipe's collection with ``obstacle`` (every episode places a
     standing pipe on the robot-target segment, partly hiding the target), its model and
-    learner; the quickstart evaluates it online in the same world. Offline success
-    dead-reckons from the held-out recording's frames and does not see the pipe.
-    Measured at seed 0 (docs/learning.md, "The obstacle world"): online 12% at seen
-    targets against constant forward's 3%, offline 32.0% against 46.8%; the policy
-    drives straight into the pipe, far from the paper's 75%.""",
+    its learner with ``init_std=0.5`` in place of 0.1; the quickstart evaluates it online
+    in the same world. Offline success dead-reckons from the held-out recording's frames
+    and does not see the pipe. Measured on the recipe's model at recording seed 0
+    (docs/learning.md, "The obstacle world"), learner seeds 0-4: online 24.8% at seen
+    targets with the pipe (15-35%) against constant forward's 4%; with the approach
+    recipe's ``init_std=0.1`` (seed 0) the actor drove straight into the pipe (6%) and
+    its dream found a goal in 2% of its trajectories. Far from the paper's 75%.""",
     collect={**_APPROACH_COLLECT, "obstacle": True},
     model=_APPROACH_MODEL,
-    learn=_APPROACH_LEARN,
+    learn={**_APPROACH_LEARN, "init_std": 0.5},
 )
 
 RECIPES = {r.name: r for r in (PAPER, APPROACH, QUICK, AVOID, OBSTACLE)}
