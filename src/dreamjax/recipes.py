@@ -109,8 +109,10 @@ APPROACH = Recipe(
     summary="the best approach pipeline: 5,000 actions with far starts and straight runs, the fvs_gsvpsc_t model",
     doc="""Measured on the approach quickstart's model (docs/learning.md), learner seeds
     0-4: online 76.6% at seen targets (70-84%) against constant forward's 31%, 32.0% at
-    forty unfamiliar objects against 31%, offline 60.4% (56.0-62.8%) against 50.8%. Its
-    model's 24 epochs take about 15 minutes alone on a 2-core AMD EPYC with AVX-512
+    forty unfamiliar objects against 31%, offline 60.4% (56.0-62.8%) against 50.8%; on a
+    model of a second recording (seed 1): 79.6% (61-89%) against 36%, 38.8% against
+    34%, offline 71.2% (52.2-84.4%) against 62.6%. Its model's 24 epochs take about 15
+    minutes alone on a 2-core AMD EPYC with AVX-512 and about 17 on one without
     (docs/performance.md).""",
     collect=_APPROACH_COLLECT,
     model=_APPROACH_MODEL,
