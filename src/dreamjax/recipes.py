@@ -106,8 +106,12 @@ PAPER = Recipe(
 
 APPROACH = Recipe(
     name="approach",
-    summary="the best approach pipeline: 5,000 actions with far starts and straight runs, the fvs_gsvpsc_t model",
-    doc="""Measured on the approach quickstart's model (docs/learning.md), learner seeds
+    summary="the best approach pipeline: 5,000 actions with far starts and straight runs, the fvs_gsvpsc_t model, a turn cost",
+    doc="""Its learner pays ``turn=0.5`` per dreamed step for its rotations: on the model
+    of a recording made with seed 1, learner seeds 0-4 (docs/learning.md), it lifted the
+    mean online at seen targets from 79.6% to 83.6% (81-90%) and offline from 71.2% to 83.0% (76.4-88.6%)
+    against constant forward's 62.6%.
+    Without it, measured on the approach quickstart's model, learner seeds
     0-4: online 76.6% at seen targets (70-84%) against constant forward's 31%, 32.0% at
     forty unfamiliar objects against 31%, offline 60.4% (56.0-62.8%) against 50.8%; on a
     model of a second recording (seed 1): 79.6% (61-89%) against 36%, 38.8% against
@@ -116,7 +120,7 @@ APPROACH = Recipe(
     (docs/performance.md).""",
     collect=_APPROACH_COLLECT,
     model=_APPROACH_MODEL,
-    learn=_APPROACH_LEARN,
+    learn={**_APPROACH_LEARN, "turn": 0.5},
 )
 
 # Half the widths of every network (Appendix A's encoder, decoder, state and F): the
@@ -127,7 +131,8 @@ _HALF_WIDTH = {"model.encoder_channels": (16, 32, 64, 128), "model.decoder_chann
 QUICK = Recipe(
     name="quick",
     summary="the approach pipeline at half the network widths and 12 of its 16 joint epochs, for the quickstart",
-    doc="""The approach recipe's recording and learner; every network at half its width
+    doc="""The approach recipe's recording and learner (without its turn cost, not
+    measured on this model); every network at half its width
     (encoder 16-128 channels, state 2x2x128, F 256-256-128) and 12 joint epochs (learning
     rate x0.1 after 9) before the 8 transition-only epochs. Measured in docs/learning.md
     (the quickstart): what it costs and what it keeps against the approach recipe.""",
@@ -141,7 +146,8 @@ AVOID = Recipe(
     summary="avoiding the target with the approach recipe's recording and model: +d_v per step, -100 at the goal",
     doc="""The approach recipe's recording and model (the goal detector that ends an
     approach is the collision an avoider must not reach) and its actor-critic learner
-    for the avoid task (paper Section 6.3), without ``reach`` (an approach term).
+    for the avoid task (paper Section 6.3), without ``reach`` (an approach term) and
+    without the turn cost (measured before it).
     Measured at learner seeds 0 and 1 on the approach quickstart's model
     (docs/learning.md): online 79% and 73% of trials at seen targets never within 20 cm
     (mean final gaps 2.05 and 1.86 m) against constant forward's 48%, offline 83% and
@@ -156,7 +162,8 @@ OBSTACLE = Recipe(
     summary="approaching the target past a standing pipe (paper Table VIII): the approach recipe, recorded and evaluated with the pipe, its learner exploring wider",
     doc="""The approach recipe's collection with ``obstacle`` (every episode places a
     standing pipe on the robot-target segment, partly hiding the target), its model and
-    its learner with ``init_std=0.5`` in place of 0.1; the quickstart evaluates it online
+    its learner with ``init_std=0.5`` in place of 0.1 and without the turn cost (the way
+    past the pipe is a slide of opposite turns); the quickstart evaluates it online
     in the same world. Offline success dead-reckons from the held-out recording's frames
     and does not see the pipe. Measured on the recipe's model at recording seed 0
     (docs/learning.md, "The obstacle world"), learner seeds 0-4: online 24.8% at seen
