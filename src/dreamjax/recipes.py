@@ -107,17 +107,17 @@ PAPER = Recipe(
 APPROACH = Recipe(
     name="approach",
     summary="the best approach pipeline: 5,000 actions with far starts and straight runs, the fvs_gsvpsc_t model, a turn cost",
-    doc="""Its learner pays ``turn=0.5`` per dreamed step for its rotations: on the model
-    of a recording made with seed 1, learner seeds 0-4 (docs/learning.md), it lifted the
-    mean online at seen targets from 79.6% to 83.6% (81-90%) and offline from 71.2% to 83.0% (76.4-88.6%)
-    against constant forward's 62.6%.
-    Without it, measured on the approach quickstart's model, learner seeds
-    0-4: online 76.6% at seen targets (70-84%) against constant forward's 31%, 32.0% at
-    forty unfamiliar objects against 31%, offline 60.4% (56.0-62.8%) against 50.8%; on a
-    model of a second recording (seed 1): 79.6% (61-89%) against 36%, 38.8% against
-    34%, offline 71.2% (52.2-84.4%) against 62.6%. Its model's 24 epochs take about 15
-    minutes alone on a 2-core AMD EPYC with AVX-512 and about 17 on one without
-    (docs/performance.md).""",
+    doc="""Its learner pays ``turn=0.5`` per dreamed step for its rotations: on the model of a
+    recording made with seed 1, learner seeds 0-4 (docs/learning.md), it lifted the mean
+    online at seen targets from 79.6% to 83.6% (81-90%), at forty unfamiliar objects
+    from 38.8% to 50.8%, and offline from 71.2% to 83.0% (76.4-88.6%) against constant
+    forward's 62.6%. Without it, on the approach quickstart's model (recording seed 0),
+    learner seeds 0-4: online 76.6% at seen targets (70-84%) against constant forward's
+    31%, 32.0% at forty unfamiliar objects against 31%, offline 60.4% (56.0-62.8%)
+    against 50.8%; on a model of a second recording (seed 1): 79.6% (61-89%) against
+    36%, 38.8% against 34%, offline 71.2% (52.2-84.4%) against 62.6%. Its model's 24
+    epochs take about 15 minutes alone on a 2-core AMD EPYC with AVX-512 and about 17 on
+    one without (docs/performance.md).""",
     collect=_APPROACH_COLLECT,
     model=_APPROACH_MODEL,
     learn={**_APPROACH_LEARN, "turn": 0.5},
