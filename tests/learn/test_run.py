@@ -190,20 +190,27 @@ def test_the_penalty_lowers_each_dreamed_return_by_lambda_times_the_spread(algo)
         assert out[5.0]["return"] < out[0.0]["return"] - 0.1
 
 
+def _first_updates(algo, field, weights):
+    """{w: the metrics of learner ``algo``'s first update with ``field=w``} on the
+    untrained model: the same dream (same key, same first policy) for every w."""
+    from dreamjax.learn import actor_critic, cmaes, reinforce
+    from dreamjax.rng import make_key
+
+    model, mparams, s0 = _untrained_model()
+    maker = {"reinforce": reinforce.make, "actor-critic": actor_critic.make, "cmaes": cmaes.make}[algo]
+    out = {}
+    for w in weights:
+        learner = maker(model, mparams, cfg("unused", algo, f"{field}={w}"))
+        _, out[w] = jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0)
+    return out
+
+
 @pytest.mark.parametrize("algo", ["reinforce", "cmaes"])
 def test_shaping_reaches_each_learners_dreamed_return(algo):
     """shaping w: the same dream (same key, same first policy) with each return
     changed by w [H(s_end) - H(s_0)], for the gradient learners and CMA-ES alike; the
     untrained H is near 0.5 everywhere, so the change is small but not zero."""
-    from dreamjax.learn import cmaes, reinforce
-    from dreamjax.rng import make_key
-
-    model, mparams, s0 = _untrained_model()
-    maker = reinforce.make if algo == "reinforce" else cmaes.make
-    out = {}
-    for w in (0.0, 1e3):
-        learner = maker(model, mparams, cfg("unused", algo, f"shaping={w}"))
-        _, out[w] = jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0)
+    out = _first_updates(algo, "shaping", (0.0, 1e3))
     assert abs(out[1e3]["return"] - out[0.0]["return"]) > 1e-3
     if algo == "reinforce":
         assert out[1e3]["length"] == out[0.0]["length"] and out[1e3]["goal_rate"] == out[0.0]["goal_rate"]
@@ -213,15 +220,7 @@ def test_shaping_reaches_each_learners_dreamed_return(algo):
 def test_turn_lowers_each_learners_dreamed_return(algo):
     """turn w: the same dream (same key, same first policy), every return lower by the
     rotations' cost, for the gradient learners and CMA-ES alike."""
-    from dreamjax.learn import cmaes, reinforce
-    from dreamjax.rng import make_key
-
-    model, mparams, s0 = _untrained_model()
-    maker = reinforce.make if algo == "reinforce" else cmaes.make
-    out = {}
-    for w in (0.0, 10.0):
-        learner = maker(model, mparams, cfg("unused", algo, f"turn={w}"))
-        _, out[w] = jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0)
+    out = _first_updates(algo, "turn", (0.0, 10.0))
     assert out[10.0]["return"] < out[0.0]["return"] - 0.1
     if algo == "reinforce":
         assert out[10.0]["length"] == out[0.0]["length"] and out[10.0]["goal_rate"] == out[0.0]["goal_rate"]
