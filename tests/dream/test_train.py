@@ -623,6 +623,65 @@ def test_shift_trains_on_shifted_windows_and_checks_its_range(tiny_recording, tm
     assert np.isfinite(losses[2]) and losses[2] != losses[0]
 
 
+def test_hue_rotation_turns_hues_about_the_grey_axis():
+    r = np.asarray(augment.hue_rotation(jnp.array([0.0, 2 * np.pi / 3, 1.1])))
+    np.testing.assert_allclose(r[0], np.eye(3), atol=1e-6)
+    np.testing.assert_allclose(r[1], np.eye(3)[[2, 0, 1]], atol=1e-6)  # a third of a turn: red -> green -> blue
+    for m in r:
+        np.testing.assert_allclose(m @ m.T, np.eye(3), atol=1e-6)
+        np.testing.assert_allclose(m @ np.ones(3), np.ones(3), atol=1e-6)
+
+
+def test_recolour_repaints_a_share_of_the_windows_targets_with_one_map_each():
+    """train.recolour: in a repainted window the target pixels of every image go
+    through one gain x hue rotation; the other pixels, the masks, the actions and the
+    labels stay, and so do the windows not drawn."""
+    b, k, size = 64, 3, 6
+    frames = np.zeros((b, k + 1, size, size, 4), np.uint8)
+    frames[..., :3] = (50, 60, 70)  # background, never a target
+    for t, colour in enumerate(((160, 100, 100), (100, 160, 100), (100, 100, 160), (100, 100, 100))):
+        frames[:, t, 0, 0] = (*colour, 255)  # one target pixel per image, none clipped when repainted
+    batch = train.data.Batch(image=frames[:, 0], action=np.ones((b, 3), np.float32), next_image=frames[:, 1],
+                             next_goal=np.zeros(b, bool), more_actions=np.ones((b, k - 1, 3), np.float32),
+                             more_images=frames[:, 2:], more_goals=np.zeros((b, k - 1), bool))
+    out = augment.recolour_batch(make_key(6), batch, 0.5)
+    for x, y in zip(out, augment.recolour_batch(make_key(6), batch, 0.5)):
+        np.testing.assert_array_equal(x, y)  # the key fixes the paint
+    for name in ("action", "next_goal", "more_actions", "more_goals"):
+        np.testing.assert_array_equal(getattr(out, name), getattr(batch, name))
+    painted = np.concatenate([np.asarray(out.image)[:, None], np.asarray(out.next_image)[:, None],
+                              np.asarray(out.more_images)], axis=1).astype(np.float64)
+    np.testing.assert_array_equal(painted[..., 3], frames[..., 3])
+    np.testing.assert_array_equal(painted[:, :, 1:], frames[:, :, 1:])
+    np.testing.assert_array_equal(painted[:, :, 0, 1:], frames[:, :, 0, 1:])
+    drawn = (painted[:, :, 0, 0] != frames[:, :, 0, 0]).any(axis=(1, 2))
+    assert 16 < drawn.sum() < 48
+    np.testing.assert_array_equal(painted[~drawn], frames[~drawn])
+    for w in np.flatnonzero(drawn):
+        grey = painted[w, 3, 0, 0, :3]
+        np.testing.assert_allclose(grey, grey.mean(), atol=1)  # grey stays grey, x the gain
+        gain = grey.mean() / 100
+        assert 1 - augment.RECOLOUR_GAIN - 0.01 < gain < 1 + augment.RECOLOUR_GAIN + 0.01
+        m = (painted[w, :3, 0, 0, :3] - grey).T / 60  # columns: where red, green and blue went
+        np.testing.assert_allclose(m.T @ m, gain ** 2 * np.eye(3), atol=0.1)  # one rotation (to uint8 round-off)
+        np.testing.assert_allclose(m @ np.ones(3), gain, atol=0.05)  # the grey axis of the same map
+
+
+def test_recolour_trains_on_repainted_targets_and_needs_the_masks(tiny_recording, seg_recording, tmp_path):
+    with pytest.raises(ValueError, match=r"train.recolour must be in \[0, 1\], got 1.5"):
+        tiny_cfg(seg_recording, "train.target_weight=5", "train.recolour=1.5")
+    with pytest.raises(train.TrainingError, match="train.recolour=0.5 needs the target masks of "
+                                                  "train.target_weight > 0; got train.target_weight=0"):
+        train.train(str(tmp_path / "a"), tiny_cfg(seg_recording, "train.recolour=0.5"), progress=False)
+    losses = {}
+    for p in (0, 1):
+        run = str(tmp_path / str(p))
+        train.train(run, tiny_cfg(seg_recording, "train.epochs=1", "train.target_weight=5", f"train.recolour={p}"),
+                    progress=False)
+        losses[p] = json.load(open(os.path.join(run, "metrics.json")))["epochs"][0]["train"]["loss"]
+    assert np.isfinite(losses[1]) and losses[1] != losses[0]
+
+
 def test_still_weight_trains_the_transition_to_hold_the_state_under_no_motion(trained, tiny_recording):
     """train.still_weight w adds w ||f(s, 0) - s||^2 on encoded states, which trains f alone."""
     model, params, saved = train.load_run(trained)

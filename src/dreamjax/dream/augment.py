@@ -1,4 +1,5 @@
-"""Training-batch augmentations beyond the paper: left-right mirroring and random shifts."""
+"""Training-batch augmentations beyond the paper: left-right mirroring, random shifts and
+recoloured targets."""
 
 from __future__ import annotations
 
@@ -54,3 +55,40 @@ def shift_batch(key, batch, shift: int):
         return jax.vmap(cut)(padded, off)
 
     return batch._replace(**{n: move(x) for n, x in batch.fields_of(data.IMAGE_FIELDS).items()})
+
+
+RECOLOUR_GAIN = 0.4  # a recoloured target's brightness is x U(1 - g, 1 + g)
+
+
+def hue_rotation(theta):
+    """(..., 3, 3) rotations of RGB about the grey axis u = (1, 1, 1) / sqrt(3) by
+    ``theta`` (...) radians (Rodrigues): hue turns, grey stays grey."""
+    u = np.full(3, 1 / np.sqrt(3), np.float32)
+    cross = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]], np.float32)
+    c, s = jnp.cos(theta)[..., None, None], jnp.sin(theta)[..., None, None]
+    return c * np.eye(3, dtype=np.float32) + (1 - c) * np.outer(u, u) + s * cross
+
+
+def recolour_batch(key, batch, p: float):
+    """``train.recolour`` p (beyond the paper; domain randomisation of object colours,
+    Tobin et al. 2017): with probability p a window's target pixels (its images'
+    fourth channel > 0, from ``train.target_weight``) are repainted, RGB -> clip(g R x)
+    with R a random hue rotation (:func:`hue_rotation`, angle uniform in [0, 2 pi)) and
+    g ~ U(1 - RECOLOUR_GAIN, 1 + RECOLOUR_GAIN), the same for every image of the
+    window: against seven recorded targets the model then meets targets of every
+    colour. Everything else stays, the masks too."""
+    k_on, k_theta, k_gain = jax.random.split(key, 3)
+    b = batch.action.shape[0]
+    on = jax.random.bernoulli(k_on, p, (b,))
+    theta = jax.random.uniform(k_theta, (b,), maxval=2 * np.pi)
+    gain = jax.random.uniform(k_gain, (b,), minval=1 - RECOLOUR_GAIN, maxval=1 + RECOLOUR_GAIN)
+    paint = hue_rotation(theta) * gain[:, None, None]  # (B, 3, 3)
+
+    def repaint(x):
+        m = paint.reshape(b, *[1] * (x.ndim - 2), 3, 3)
+        rgb = x[..., :3].astype(jnp.float32)
+        new = jnp.clip(jnp.round(jnp.sum(m * rgb[..., None, :], axis=-1)), 0, 255).astype(x.dtype)
+        hit = (x[..., 3:] > 0) & on.reshape(b, *[1] * (x.ndim - 1))
+        return jnp.concatenate([jnp.where(hit, new, x[..., :3]), x[..., 3:]], axis=-1)
+
+    return batch._replace(**{n: repaint(x) for n, x in batch.fields_of(data.IMAGE_FIELDS).items()})

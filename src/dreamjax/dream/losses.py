@@ -363,6 +363,8 @@ NEEDS = {
     "fixed view": Need("no target head (train.shift moves the view but not P's target positions)",
                        lambda c, r: c.train.target_pos_weight == 0,
                        lambda c, r: f"train.target_pos_weight={c.train.target_pos_weight:g}"),
+    "target masks": Need("the target masks of train.target_weight > 0", lambda c, r: c.train.target_weight > 0,
+                         lambda c, r: f"train.target_weight={c.train.target_weight:g}"),
     "poses": Need("every frame's pose and target position (the recording's fields 'poses' and 'target_xy')",
                   lambda c, r: r.poses is not None and bool(np.isfinite(r.target_xy).all()), later=True),
     "segmentation": Need("segmentation masks (record with `collect --segmentation`)",
@@ -379,6 +381,7 @@ TERMS = (
     Term("train.target_pos_weight", ("not e2c", "not tsd", "poses")),
     Term("train.target_view_weight", ("target head",)),
     Term("train.shift", ("fixed view",)),
+    Term("train.recolour", ("target masks",)),
     Term("train.bootstrap", ("ensemble", "not tsd")),
 )
 

@@ -89,6 +89,7 @@ class TrainConfig:
     target_view_weight: float = 0.0  # w > 0: P also tells whether the target is in view, on every frame (beyond)
     mirror: bool = False  # True: reflect a random half of each training batch left-right (beyond the paper)
     shift: int = 0  # n > 0: translate each training window by up to n pixels along each axis (beyond the paper)
+    recolour: float = 0.0  # p > 0: repaint the target of a share p of the training windows (beyond the paper)
     still_weight: float = 0.0  # w > 0: f(s, no motion) = s, w ||f(s, 0) - s||^2 on encoded states (beyond the paper)
     compose_weight: float = 0.0  # w > 0: f(s_t, a_t then a_t+1) = Enc(I_t+2), pose input (beyond the paper)
     transition_epochs: int = 0  # n > 0: n more epochs after ``epochs`` fitting f alone to the states (beyond)
@@ -100,6 +101,8 @@ class TrainConfig:
                 raise ValueError(f"train.{name} must be >= {low}, got {getattr(self, name)}")
         if not self.lr > 0 or not 0 < self.lr_decay <= 1:
             raise ValueError(f"train.lr must be > 0 and train.lr_decay in (0, 1], got {self.lr} and {self.lr_decay}")
+        if not 0 <= self.recolour <= 1:
+            raise ValueError(f"train.recolour must be in [0, 1], got {self.recolour}")
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"train.val_fraction must be in [0, 1), got {self.val_fraction}")
         for name in ("future_weight", "kl_weight", "goal_pos_weight", "goal_weight", "target_weight", "clip_norm",
@@ -161,6 +164,8 @@ def make_steps(model: DreamingModel, tc: TrainConfig, optimizer) -> Steps:
         return optax.apply_updates(params, updates), opt_state
 
     def train_step(params, opt_state, key, batch, pos_weight, target, member_w=None, rel=None, frozen=False):
+        if tc.recolour:
+            batch = augment.recolour_batch(jax.random.fold_in(key, 3), batch, tc.recolour)
         if tc.mirror:
             batch, rel = augment.mirror_batch(jax.random.fold_in(key, 1), batch, rel)
         if tc.shift:
@@ -193,7 +198,8 @@ def caches_states(cfg: DreamConfig) -> bool:
     """Whether the transition-only epochs step from cached posteriors: the encoder is
     frozen then, so each frame's posterior is computed once; not where the batch's
     images change per step (``train.mirror``, ``train.shift``), for tsd's target
-    batches or for e2c's loss."""
+    batches or for e2c's loss. ``train.recolour`` repaints targets for the encoder's
+    sake: the transition-only epochs fit f to the recorded colours' states."""
     return not (cfg.train.mirror or cfg.train.shift or cfg.model.variant in ("tsd", "e2c"))
 
 
