@@ -77,7 +77,7 @@ def test_evaluate_model_and_dream_on_a_trained_run(tiny_run, tmp_path, capsys):
         assert key in printed
     m = json.load(open(out))
     assert m["D1"] > 0 and m["D2"] > 0 and 0 < m["recon_mse"] < 1 and m["evaluated_on"] == "the run's validation episodes"
-    assert "plans" not in m
+    assert "plans" not in m and "target_head" not in m  # a model without P
     views = m["dream_views"]  # 6-step episodes: windows of 1, 2 and 4 pairs
     assert list(views) == ["1", "2", "4"] and "dreamed views" in printed and "whole view" in printed
     for r in views.values():
@@ -90,6 +90,15 @@ def test_evaluate_model_and_dream_on_a_trained_run(tiny_run, tmp_path, capsys):
     bad = str(tmp_path / "bad.png")
     assert main(["dream", "--model", tiny_run, "--out", bad, "--steps", "4", "--episode", "99"]) == 2
     assert "no episode 99" in capsys.readouterr().err and not os.path.exists(bad)
+
+
+def test_evaluate_model_scores_the_target_head_on_another_recording(tiny_head_run, seg_recording, tmp_path, capsys):
+    out = str(tmp_path / "m.json")
+    assert main(["evaluate-model", "--model", tiny_head_run, "--data", seg_recording, "--json", out]) == 0
+    assert "target head: P's position error, median" in capsys.readouterr().out
+    head = json.load(open(out))["target_head"]
+    assert head["frames"] > head["in_view_frames"] > 0 and head["position_error_median_m"] > 0
+    assert 0 <= head["view_accuracy"] <= 1 and 0 <= head["view_recall"] <= 1
 
 
 def test_evaluate_model_smoothness_moves_from_the_same_pose(tiny_run, tmp_path, capsys):

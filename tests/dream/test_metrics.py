@@ -16,6 +16,7 @@ class Identity:
         variant = "conv"
 
     decoder = None
+    target_head = None
 
     def state(self, params, images):
         return images.astype(jnp.float32).mean(axis=(1, 2))  # (B, 3)
@@ -48,6 +49,41 @@ def test_d1_d2_by_hand(tiny_recording):
     goal = rec.goal[rec.pair_frame + 1]
     if pred.sum():
         assert m["goal_precision"] == pytest.approx((pred & goal).sum() / pred.sum())
+
+
+class Head(Identity):
+    """A stand-in with a target head: P reads the target's offset off the state's red
+    and green (times ``params``) and puts it in view where blue exceeds 100."""
+
+    target_head = "P"
+
+    class cfg:
+        variant = "conv"
+        target_view = True
+
+    def target_read(self, params, s):
+        return s[:, :2] / 255.0 * params, s[:, 2] - 100.0
+
+    def target_position(self, params, s):
+        return self.target_read(params, s)[0]
+
+
+def test_target_head_by_hand(tiny_recording):
+    rec = data.load(tiny_recording)
+    rng = np.random.default_rng(0)
+    labels = np.concatenate([rng.normal(size=(len(rec.images), 2)), rng.random((len(rec.images), 1)) < 0.5], 1)
+    m = metrics.target_head(Head(), 2.0, rec, labels, batch=7)
+    colour = rec.images.astype(np.float64).mean(axis=(1, 2))
+    seen, said = labels[:, 2] > 0, colour[:, 2] > 100
+    err = np.linalg.norm(colour[:, :2] / 255.0 * 2.0 - labels[:, :2], axis=1)[seen] * 3.0  # TARGET_SCALE_M
+    assert m["frames"] == len(rec.images) and m["in_view_frames"] == seen.sum() > 0
+    assert m["position_error_median_m"] == pytest.approx(np.median(err), rel=1e-5)
+    assert m["position_error_mean_m"] == pytest.approx(np.mean(err), rel=1e-5)
+    assert m["view_accuracy"] == pytest.approx(np.mean(said == seen))
+    if said.any():
+        assert m["view_precision"] == pytest.approx((said & seen).sum() / said.sum())
+    assert m["view_recall"] == pytest.approx((said & seen).sum() / seen.sum())
+    assert metrics.target_head(Identity(), 2.0, rec, labels) is None  # no target head
 
 
 class Gray:

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
+
 from dreamjax import data, draw, runs
 from dreamjax.diagnose import checks, smoothness
 from dreamjax.dream import metrics, train
@@ -30,6 +32,10 @@ def model_report(model_run: str, data_root: str | None = None, seed: int = 0, pl
     m = metrics.evaluate(model, params, held, seed=seed)
     m.update({"model": model_run, "variant": cfg.model.variant, "ensemble": cfg.model.ensemble, "data": root,
               "evaluated_on": which})
+    if held.poses is not None and np.isfinite(held.target_xy).all():
+        head = metrics.target_head(model, params, held, train.target_labels(held, np.arange(len(held.images))))
+        if head is not None:
+            m["target_head"] = head
     views = metrics.dream_views(model, params, held, seed=seed)
     if views is not None:
         m["dream_views"] = views
@@ -56,6 +62,15 @@ def format_report(m: dict) -> str:
         v = m[k]
         lines.append(f"{k:>15}: {'n/a' if v is None else f'{v:.4f}'}")
     lines.append(f"{'':>15}  ({m['pairs']} pairs, {m['goal_frames']} goal frames, {m['evaluated_on']} of {m['data']})")
+    head = m.get("target_head")
+    if head is not None:
+        fmt = lambda v, spec: "n/a" if v is None else format(v, spec)
+        line = (f"{'target head':>15}: P's position error, median {fmt(head['position_error_median_m'], '.2f')} m "
+                f"over the {head['in_view_frames']} frames with the target in view")
+        if "view_accuracy" in head:
+            line += (f"; in view told right in {fmt(100 * head['view_accuracy'], '.1f')}% of {head['frames']} "
+                     f"frames (precision {fmt(head['view_precision'], '.2f')}, recall {fmt(head['view_recall'], '.2f')})")
+        lines.append(line)
     views = m.get("dream_views")
     if views is not None:
         lines.append(f"{'dreamed views':>15}: per-pixel MSE against the real view k steps ahead, dreamed open loop "

@@ -6,7 +6,8 @@
 with s = Enc(I) = mu. D1 is taken as a ratio of means: the per-pair ratio explodes
 on pairs where the robot barely moved (a contact, tiny rotations), and the mean of
 such ratios says more about those few pairs than about the model. Plus the reconstruction error (per-pixel MSE in [0, 1] units)
-and the goal detector's precision and recall on the held-out frames (H(s) > 0.5).
+and the goal detector's precision and recall on the held-out frames (H(s) > 0.5);
+:func:`target_head` scores the target head P where the model has one.
 :func:`dream_views` (beyond the paper) scores the decoded dream against the real views
 k steps ahead, next to a dream that does not move and one faded to the mean view.
 ``diagnose.smoothness`` (``evaluate-model --smoothness``) measures, in the office,
@@ -22,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dreamjax import data
-from dreamjax.model.dreaming import DreamingModel, to_float_image
+from dreamjax.model.dreaming import TARGET_SCALE_M, DreamingModel, to_float_image
 
 
 def l1(x, y):
@@ -78,6 +79,32 @@ def evaluate(model: DreamingModel, params, rec: data.Recording, batch: int = 256
         "goal_frames": int(goal.sum()),
         "mean_state_distance": spread,
     }
+
+
+def target_head(model: DreamingModel, params, rec: data.Recording, labels, batch: int = 256) -> dict | None:
+    """P (the target head, beyond the paper) on every frame of ``rec`` against its
+    labels (N, 3) (``dream.train.target_labels``): the median and mean error in metres
+    of P(Enc(I)) where the target lies in view, and with ``model.target_view`` the
+    share of frames whose in-view logit has the label's sign, its precision and recall.
+    Does the state hold the target, also for objects the model never saw? None
+    without a target head."""
+    if model.target_head is None:
+        return None
+    fn = jax.jit(lambda p, x: model.target_read(p, model.state(p, x)) if model.cfg.target_view
+                 else (model.target_position(p, model.state(p, x)), jnp.zeros(x.shape[:1])))
+    out = [fn(params, rec.images[i : i + batch]) for i in range(0, len(rec.images), batch)]
+    pos = np.concatenate([np.asarray(o[0]) for o in out])
+    seen = np.asarray(labels)[:, 2] > 0
+    err = np.linalg.norm(pos - labels[:, :2], axis=1)[seen] * TARGET_SCALE_M
+    m = {"frames": int(len(pos)), "in_view_frames": int(seen.sum()),
+         "position_error_median_m": float(np.median(err)) if seen.any() else None,
+         "position_error_mean_m": float(np.mean(err)) if seen.any() else None}
+    if model.cfg.target_view:
+        said = np.concatenate([np.asarray(o[1]) for o in out]) > 0
+        m.update({"view_accuracy": float(np.mean(said == seen)),
+                  "view_precision": float((said & seen).sum() / said.sum()) if said.any() else None,
+                  "view_recall": float((said & seen).sum() / seen.sum()) if seen.any() else None})
+    return m
 
 
 def held_out(rec: data.Recording, cfg, run_config: dict) -> tuple[data.Recording, str]:
