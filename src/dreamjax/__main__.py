@@ -181,7 +181,7 @@ def cmd_evaluate(args):
         trials = getattr(recipes.evaluate_config(args.recipe or own), f"{args.mode}_trials")
     result = run.evaluate_policy(args.policy, args.mode, trials, args.seed, args.data, args.targets, args.obstacle,
                                  args.export, args.precision, args.dream_replay, args.json, args.plot,
-                                 model=args.model, progress=not args.quiet)
+                                 model=args.model, stop=args.stop, progress=not args.quiet)
     print(run.format_result(result))
 
 
@@ -404,6 +404,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dream-replay", action="store_true",
                    help="online: also act in the dream along each trial's path (open loop from its first frame "
                         "under its actions) and report how differently the policy acts there")
+    p.add_argument("--stop", type=float, metavar="D",
+                   help="approach: stop only where the target head puts the target within D m, in place of the "
+                        "policy's stop rule (its `stop`, else its `reach`), to try a stop rule without learning again")
     p.add_argument("--seed", type=int, default=0, help="the trials' seed (the JSON's seed; policy_seed is the "
                    "policy's learn seed)")
     p.add_argument("--json", help="result file (default: <policy>/eval_<mode>_<task>_<tag>.json)")

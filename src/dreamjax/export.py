@@ -72,8 +72,8 @@ def export(policy_run: str, out: str, model_run: str | None = None) -> dict:
     if actor is None:
         raise StageError(f"{policy_run}: the {cfg.algo!r} policy has no network to export")
     mcfg = model.cfg
-    nets = networks(mcfg, cfg.reach)
-    arrays = flat_arrays(mparams, actor, cfg.reach)
+    nets = networks(mcfg, cfg.stop_reach)
+    arrays = flat_arrays(mparams, actor, cfg.stop_reach)
     shapes = {k: list(v.shape) for k, v in sorted(arrays.items())}
     fp = robot.fingerprint(nets, shapes)
     model_state = runs.read_json(os.path.join(learned_in, "state.json"))
@@ -87,7 +87,7 @@ def export(policy_run: str, out: str, model_run: str | None = None) -> dict:
         "actions": {**A.bounds(), "units": ["deg", "cm", "deg"],
                     "squash": "low + (tanh(u) + 1) / 2 * (high - low); deterministic u = policy mean"},
         "goal_threshold": R.GOAL_THRESHOLD, "task": cfg.task, "algo": cfg.algo,
-        "reach_m": cfg.reach, "target_scale_m": TARGET_SCALE_M,
+        "reach_m": cfg.stop_reach, "target_scale_m": TARGET_SCALE_M,
         "source": {"model": os.path.abspath(learned_in), "model_checkpoint": model_state.get("checkpoint"),
                    "policy": os.path.abspath(policy_run), "policy_checkpoint": policy_state.get("checkpoint"),
                    "model_config": runs.read_json(os.path.join(learned_in, "config.json"))["config"],

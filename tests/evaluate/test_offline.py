@@ -106,6 +106,13 @@ def test_a_reach_policy_stops_offline_only_where_the_target_head_agrees(tiny_hea
     assert seen == [0.7]
     saved = json.load(open(js))
     assert saved["seed"] == 2 and saved["policy_seed"] == 4  # the trials' seed, the policy's learn seed
+    assert saved["stop_reach_m"] == 0.7
+    stopped = str(tmp_path / "stop")  # stop replaces reach where the policy acts; --stop replaces both
+    run.learn(stopped, run.LearnConfig(model=tiny_head_run, algo="constant", reach=0.7, stop=0.4), progress=False)
+    for extra, want in (([], 0.4), (["--stop", "0.2"], 0.2)):
+        assert dreamjax_main(["evaluate", "--policy", stopped, "--mode", "offline", "--trials", "2", "--data",
+                              eval_recording, "--json", js, *extra]) == 0
+        assert seen[-1] == want and json.load(open(js))["stop_reach_m"] == want
     assert re.search(r"the dream's goal stopped \d+\.\d% of the trials, \d+\.\d% short of the target",
                      capsys.readouterr().out)
 

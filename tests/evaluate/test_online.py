@@ -1,4 +1,5 @@
 import json
+import os
 
 import jax.numpy as jnp
 import numpy as np
@@ -118,3 +119,14 @@ def test_cli_dream_replay(avoid_policy, tmp_path, capsys):
                            (["--mode", "online", "--export", "p.npz"], "leave out --export")):
         assert main(["evaluate", "--policy", avoid_policy, "--dream-replay", *extra]) == 2
         assert message in capsys.readouterr().err
+
+
+def test_cli_stop_is_checked_before_any_trial(avoid_policy, tmp_path, capsys):
+    js = str(tmp_path / "stop.json")
+    for extra, message in ((["--stop", "0.5"], "stop=0.5 needs the approach task"),
+                           (["--stop", "-1"], "stop must be >= 0"),
+                           (["--stop", "0.5", "--export", "p.npz"], "an export carries its own")):
+        assert main(["evaluate", "--policy", avoid_policy, "--mode", "online", "--trials", "1", "--json", js,
+                     *extra]) == 2
+        assert message in capsys.readouterr().err
+    assert not os.path.exists(js)

@@ -346,7 +346,7 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
     with pytest.raises(run.LearnError, match="model.ensemble=1"):
         run.learn(str(tmp_path / "pen"), cfg(tiny_run, "reinforce", "penalty=1"), progress=False)
     assert not os.path.exists(tmp_path / "pen")
-    for name in ("aim", "reach", "shaping"):
+    for name in ("aim", "reach", "stop", "shaping"):
         with pytest.raises(ValueError, match=f"{name}=1 needs the approach task .*; got task=avoid"):
             cfg(tiny_run, "reinforce", "task=avoid", f"{name}=1")
         with pytest.raises(ValueError, match=f"{name} must be >= 0"):

@@ -151,9 +151,10 @@ def test_bad_weights_files_are_clear_errors(exported, tiny_run, tmp_path):
 
 @pytest.fixture(scope="module")
 def reach_export(tiny_head_run, tiny_recording, tmp_path_factory):
-    """A policy learned with ``reach`` d on the tiny model with the target head, d the
-    mean distance at which P puts the target on the recorded frames (means, not
-    medians, so that no frame sits on a threshold); exported.
+    """A policy learned with ``reach`` 2d and ``stop`` d on the tiny model with the
+    target head, d the mean distance at which P puts the target on the recorded frames
+    (means, not medians, so that no frame sits on a threshold); exported: the robot
+    stops by ``stop``'s d, not by the dream's.
     (policy run, npz, d, frames, the shift of P's in-view bias that puts some of the
     frames in view: the tiny model's logits are all negative)."""
     from dreamjax.dream import train
@@ -163,7 +164,7 @@ def reach_export(tiny_head_run, tiny_recording, tmp_path_factory):
     p, view = model.target_read(mparams, model.state(mparams, images))
     d = float(np.mean(np.linalg.norm(np.asarray(p), axis=1) * R.TARGET_SCALE_M))
     root = tmp_path_factory.mktemp("reach")
-    pol = learn(tiny_head_run, str(root / "pol"), "hidden=8", f"reach={d}")
+    pol = learn(tiny_head_run, str(root / "pol"), "hidden=8", f"reach={2 * d}", f"stop={d}")
     npz = str(root / "policy.npz")
     assert dreamjax_main(["export", "--policy", pol, "--out", npz]) == 0
     return pol, npz, d, images, -float(np.mean(np.asarray(view)))

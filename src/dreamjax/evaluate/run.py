@@ -8,28 +8,39 @@ and the trajectory picture beside it, and returns the result with those paths.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 from dreamjax import data, draw, geometry, runs
 from dreamjax.dream import metrics, train
 from dreamjax.evaluate import common, offline, online
 from dreamjax.learn import run
+from dreamjax.learn.common import check_reward_needs
 
 
 def evaluate_policy(policy_run: str, mode: str = "offline", trials: int = 500, seed: int = 0,
                     data_root: str | None = None, targets=None, obstacle: bool = False, export: str | None = None,
                     precision: str = "float32", dream_replay: bool = False, json_path: str | None = None,
-                    plot: str | None = None, model: str | None = None, progress: bool = True) -> dict:
+                    plot: str | None = None, model: str | None = None, stop: float | None = None,
+                    progress: bool = True) -> dict:
     """Evaluate ``policy_run`` over ``trials`` trials; returns the result dict with
     ``written``, the files it wrote. Nothing is written for an invalid request. ``model``:
     the dreaming model's folder, where it is not where the policy expects it
-    (``learn.run.model_path`` checks it is the one the policy was learned in)."""
+    (``learn.run.model_path`` checks it is the one the policy was learned in); ``stop``
+    the stop rule's d in metres for this evaluation in place of the policy's
+    (``LearnConfig.stop``)."""
     if mode not in ("offline", "online"):
         raise ValueError(f"mode must be 'offline' or 'online', got {mode!r}")
     if trials < 1:
         raise ValueError(f"--trials must be >= 1, got {trials}")
     mrun = run.model_path(policy_run, model)
     cfg, model, mparams, policy, pparams = run.load_policy_at(policy_run, mrun)
+    if stop is not None:
+        if export:
+            raise ValueError("--stop replaces the JAX policy's stop rule; an export carries its own (export again "
+                             "from a policy learned with --set stop=D)")
+        cfg = dataclasses.replace(cfg, stop=stop)
+        check_reward_needs(cfg, train.load_run_config(mrun)[0])
     mcfg = model.cfg
     if mode == "offline":
         if targets or obstacle or export or precision != "float32" or dream_replay:
@@ -40,7 +51,7 @@ def evaluate_policy(policy_run: str, mode: str = "offline", trials: int = 500, s
         rec = train.model_inputs(data.load(root), mcfg)
         rec, which = metrics.held_out(rec, model_cfg, runs.read_json(os.path.join(mrun, "config.json")))
         result, kept = offline.evaluate(model, mparams, policy, pparams, rec, cfg.task, trials, seed,
-                                         reach=cfg.reach)
+                                         reach=cfg.stop_reach)
         result.update({"data": root, "evaluated_on": which})
         tag, layout = os.path.basename(os.path.normpath(root)), rec.manifest.get("world", {})
     else:
@@ -53,7 +64,7 @@ def evaluate_policy(policy_run: str, mode: str = "offline", trials: int = 500, s
         if export:
             decide = online.export_decider(export, precision)
         else:
-            decide = online.jax_decider(model, mparams, policy, pparams, seed, precision, cfg.reach)
+            decide = online.jax_decider(model, mparams, policy, pparams, seed, precision, cfg.stop_reach)
         result = online.evaluate(decide, cfg.task, trials, seed, targets, obstacle, mcfg.image_size,
                                  occupancy=mcfg.variant == "occupancy", progress=progress, replay=replay)
         result.update({"targets": list(targets), "obstacle": obstacle, "through_export": export,
@@ -62,7 +73,8 @@ def evaluate_policy(policy_run: str, mode: str = "offline", trials: int = 500, s
                office.WIDE_UNSEEN_TARGETS: "unseen_wide"}.get(targets, "custom")
         tag += "_obstacle" if obstacle else ""
         layout = geometry.room_layout()
-    result.update({"policy": policy_run, "algo": cfg.algo, "seed": seed, "policy_seed": cfg.seed})
+    result.update({"policy": policy_run, "algo": cfg.algo, "seed": seed, "policy_seed": cfg.seed,
+                   "stop_reach_m": cfg.stop_reach})
     out_json = json_path or os.path.join(policy_run, f"eval_{mode}_{cfg.task}_{tag}.json")
     out_png = plot or os.path.splitext(out_json)[0] + ".png"
     draw.save(out_png, common.trajectory_picture(result, layout, f"{cfg.algo} {cfg.task} {mode} ({tag})"))

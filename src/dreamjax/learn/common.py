@@ -87,6 +87,7 @@ REWARD_TERMS = (
     Term("penalty", ("ensemble",)),
     Term("aim", ("approach", "in-view head")),
     Term("reach", ("approach", "in-view head")),
+    Term("stop", ("approach", "in-view head")),
     Term("shaping", ("approach",)),
     Term("view_starts", ("real starts", "in-view head")),
 )
@@ -111,6 +112,9 @@ class LearnConfig:
     CMA-ES (``dream.rollout.aim_cost``; beyond the paper); ``reach`` d > 0 metres, with
     the same kind of model, counts a dreamed goal of those learners only where P puts
     the target in view within d m (``dream.rollout.agreed_goal``; beyond the paper);
+    ``stop`` d > 0 metres replaces ``reach``'s d where the policy acts (evaluate, the
+    export, the robot) and not in its dreams: it stops only where P puts the target
+    within d m (0: ``reach``'s d; :attr:`stop_reach`; beyond the paper);
     ``shaping`` w, approach, the potential-based shaping w [H(s_t+1) - H(s_t)] of
     every dreamed step of those learners (``dream.rollout``; beyond the paper);
     ``turn`` w, the control cost w (|d_alpha| + |d_omega|) / 30 degrees of every
@@ -139,6 +143,7 @@ class LearnConfig:
     penalty: float = 0.0
     aim: float = 0.0
     reach: float = 0.0
+    stop: float = 0.0
     shaping: float = 0.0
     turn: float = 0.0
     init_action: tuple[float, ...] = ()
@@ -156,7 +161,7 @@ class LearnConfig:
         R.check_task(self.task)
         if self.starts not in R.STARTS:
             raise ValueError(f"starts must be one of {R.STARTS}, got {self.starts!r}")
-        for name in ("penalty", "aim", "reach", "shaping", "turn", "noise"):
+        for name in ("penalty", "aim", "reach", "stop", "shaping", "turn", "noise"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         check_reward_needs(self)
@@ -183,6 +188,12 @@ class LearnConfig:
         """The reward terms beyond the paper's, as ``dream.rollout``'s keywords."""
         return {"penalty": self.penalty, "aim": self.aim, "reach": self.reach, "shaping": self.shaping,
                 "turn": self.turn}
+
+    @property
+    def stop_reach(self) -> float:
+        """The d of the stop rule where the policy acts: ``stop``, else ``reach`` (0: the
+        goal detector alone)."""
+        return self.stop or self.reach
 
     @property
     def updates(self) -> int:
