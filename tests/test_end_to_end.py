@@ -31,11 +31,13 @@ def test_every_stage_end_to_end(tmp_path, capsys):
     assert saved["recipe"] == "approach" and saved["train"]["rollout_steps"] == 8 and saved["train"]["batch"] == 4
     assert json.load(open(os.path.join(model, "state.json")))["epoch"] == 2
 
-    # learn takes the model's recipe: actor-critic from real starts, goals where P agrees within 0.6 m
+    # learn takes the model's recipe: actor-critic from real starts, dreamed goals where P agrees within
+    # 0.6 m, a stop where it acts within 0.5 m
     assert main(["learn", "--model", model, "--out", policy, "--quiet", "--set", "rl.iterations=2", "rl.batch=8",
                  "rl.chunk=1", "hidden=4"]) == 0
     lcfg = json.load(open(os.path.join(policy, "config.json")))["config"]
-    assert (lcfg["recipe"], lcfg["algo"], lcfg["starts"], lcfg["reach"]) == ("approach", "actor-critic", "real", 0.6)
+    learned = (lcfg["recipe"], lcfg["algo"], lcfg["starts"], lcfg["reach"], lcfg["stop"])
+    assert learned == ("approach", "actor-critic", "real", 0.6, 0.5)
     assert json.load(open(os.path.join(policy, "state.json")))["updates"] == 2
 
     assert main(["evaluate", "--policy", policy, "--mode", "offline", "--trials", "4", "--data", held,
@@ -49,7 +51,7 @@ def test_every_stage_end_to_end(tmp_path, capsys):
 
     assert main(["export", "--policy", policy, "--out", npz]) == 0
     meta = json.load(open(os.path.join(tmp_path, "policy.json")))
-    assert meta["reach_m"] == 0.6 and "target" in meta["networks"]
+    assert meta["reach_m"] == 0.5 and "target" in meta["networks"]
 
     out_csv = str(tmp_path / "actions.csv")
     code = ("import sys; from dreamjax.robot.__main__ import main; r = main(sys.argv[1:]); "

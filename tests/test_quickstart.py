@@ -68,8 +68,8 @@ def test_the_seed_and_the_recipes_task_and_world_reach_every_stage(tiny_recipe, 
     """Seed 1 of an avoid recipe recorded with the pipe: every stage's seed; the policy,
     its evaluations and the printed table are the avoid task's; both recordings and
     every online evaluation have the pipe."""
-    avoid = dataclasses.replace(TINY, name="tiny-avoid", learn={**{k: v for k, v in TINY.learn.items() if k != "reach"},
-                                                                "task": "avoid"},
+    learn = {k: v for k, v in TINY.learn.items() if k not in ("reach", "stop")}
+    avoid = dataclasses.replace(TINY, name="tiny-avoid", learn={**learn, "task": "avoid"},
                                 collect={**TINY.collect, "obstacle": True})
     monkeypatch.setitem(recipes.RECIPES, "tiny-avoid", avoid)
     out = str(tmp_path / "qs1")

@@ -32,7 +32,7 @@ def test_approach_recipe_is_the_command_line_it_replaces():
     by_hand = C.apply_overrides(DreamConfig(data="d"), APPROACH_MODEL)
     assert recipes.model_config("approach", "d") == dataclasses.replace(by_hand, recipe="approach")
     given = dict(model="m", algo="actor-critic", task="approach", starts="real")
-    by_hand = C.apply_overrides(LearnConfig(**given), APPROACH_LEARN + ["turn=0.5"])
+    by_hand = C.apply_overrides(LearnConfig(**given), APPROACH_LEARN + ["turn=0.5", "stop=0.5"])
     assert recipes.learn_config("approach", model="m") == dataclasses.replace(by_hand, recipe="approach")
     flags = APPROACH_COLLECT.split()
     fields = {flags[i][2:].replace("-", "_"): flags[i + 1] for i in range(0, len(flags) - 1, 2)}
@@ -51,7 +51,7 @@ def test_quick_recipe_is_approach_at_half_width_and_fewer_joint_epochs():
     assert quick == dataclasses.replace(half, recipe="quick")
     assert recipes.collect_config("quick") == recipes.collect_config("approach")
     assert recipes.learn_config("quick") == dataclasses.replace(recipes.learn_config("approach"), recipe="quick",
-                                                                turn=0.0)
+                                                                turn=0.0, stop=0.0)
 
 
 def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid():
@@ -68,7 +68,7 @@ def test_obstacle_recipe_is_the_approach_pipeline_recorded_with_the_pipe_explori
     assert recipes.model_config("obstacle", "d") == dataclasses.replace(recipes.model_config("approach", "d"),
                                                                          recipe="obstacle")
     assert recipes.learn_config("obstacle") == dataclasses.replace(recipes.learn_config("approach"), recipe="obstacle",
-                                                                   init_std=0.5, turn=0.0)
+                                                                   init_std=0.5, turn=0.0, stop=0.0)
 
 
 def test_overrides_and_given_fields_apply_on_top_and_the_default_is_approach():

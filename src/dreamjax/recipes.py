@@ -106,7 +106,7 @@ PAPER = Recipe(
 
 APPROACH = Recipe(
     name="approach",
-    summary="the best approach pipeline: 5,000 actions with far starts and straight runs, the fvs_gsvpsc_t model, a turn cost",
+    summary="the best approach pipeline: 5,000 actions with far starts and straight runs, the fvs_gsvpsc_t model, a turn cost, a 0.5 m stop",
     doc="""Its learner pays ``turn=0.5`` per dreamed step for its rotations: on the model of a
     recording made with seed 1, learner seeds 0-4 (docs/learning.md), it lifted the mean
     online at seen targets from 79.6% to 83.6% (81-90%), at forty unfamiliar objects
@@ -117,10 +117,17 @@ APPROACH = Recipe(
     against 50.8%; on a model of a second recording (seed 1): 79.6% (61-89%) against
     36%, 38.8% against 34%, offline 71.2% (52.2-84.4%) against 62.6%. Its model's 24
     epochs take about 15 minutes alone on a 2-core AMD EPYC with AVX-512 and about 17 on
-    one without (docs/performance.md).""",
+    one without (docs/performance.md).
+
+    Where it acts (evaluations, export) it stops at ``stop=0.5`` m, not at the dream's
+    ``reach=0.6``: at 0.6, on recording 0's model, 16-30 of each learner seed's 100
+    trials at seen targets stopped 21-37 cm from the target. Chosen on trials apart from
+    the reported ones (``--seed 100``, seen targets): stop 0.6/0.5/0.4 took one policy from 67% to 77%/84% and another from 87% to
+    91%/92%; 0.5 is the smallest stop at which both still end at least 80% of their trials
+    by the stop rule, not by running out of steps (docs/learning.md).""",
     collect=_APPROACH_COLLECT,
     model=_APPROACH_MODEL,
-    learn={**_APPROACH_LEARN, "turn": 0.5},
+    learn={**_APPROACH_LEARN, "turn": 0.5, "stop": 0.5},
 )
 
 # Half the widths of every network (Appendix A's encoder, decoder, state and F): the
