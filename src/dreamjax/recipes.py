@@ -124,7 +124,10 @@ APPROACH = Recipe(
     trials at seen targets stopped 21-37 cm from the target. Chosen on trials apart from
     the reported ones (``--seed 100``, seen targets): stop 0.6/0.5/0.4 took one policy from 67% to 77%/84% and another from 87% to
     91%/92%; 0.5 is the smallest stop at which both still end at least 80% of their trials
-    by the stop rule, not by running out of steps (docs/learning.md).""",
+    by the stop rule, not by running out of steps. On the reported trials, recording 0's
+    model, learner seeds 0-4: 77.2% at seen targets (72-85%) against 69.4% (64-80%) at
+    0.6 and constant forward's 31%; offline 78.0% (70.8-85.2%) against 62.8%
+    (docs/learning.md).""",
     collect=_APPROACH_COLLECT,
     model=_APPROACH_MODEL,
     learn={**_APPROACH_LEARN, "turn": 0.5, "stop": 0.5},
