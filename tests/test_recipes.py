@@ -29,7 +29,7 @@ def test_paper_recipe_is_the_defaults():
 
 
 def test_approach_recipe_is_the_command_line_it_replaces():
-    by_hand = C.apply_overrides(DreamConfig(data="d"), APPROACH_MODEL)
+    by_hand = C.apply_overrides(DreamConfig(data="d"), APPROACH_MODEL + ["train.recolour=0.5"])
     assert recipes.model_config("approach", "d") == dataclasses.replace(by_hand, recipe="approach")
     given = dict(model="m", algo="actor-critic", task="approach", starts="real")
     by_hand = C.apply_overrides(LearnConfig(**given), APPROACH_LEARN + ["turn=0.5", "stop=0.5"])
@@ -47,16 +47,20 @@ def test_quick_recipe_is_approach_at_half_width_and_fewer_joint_epochs():
     half = C.apply_overrides(approach, ["model.encoder_channels=[16,32,64,128]",
                                         "model.decoder_channels=[128,64,32,16,3]", "model.state_channels=128",
                                         "model.transition_channels=[256,256,128]", "train.epochs=12",
-                                        "train.lr_decay_every=9"])
+                                        "train.lr_decay_every=9", "train.recolour=0"])
     assert quick == dataclasses.replace(half, recipe="quick")
     assert recipes.collect_config("quick") == recipes.collect_config("approach")
     assert recipes.learn_config("quick") == dataclasses.replace(recipes.learn_config("approach"), recipe="quick",
                                                                 turn=0.0, stop=0.0)
 
 
+def approach_model_without_recolour():
+    """The approach model as quick, avoid and obstacle were measured with (before recolouring)."""
+    return C.apply_overrides(recipes.model_config("approach", "d"), ["train.recolour=0"])
+
+
 def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid():
-    assert recipes.model_config("avoid", "d") == dataclasses.replace(recipes.model_config("approach", "d"),
-                                                                     recipe="avoid")
+    assert recipes.model_config("avoid", "d") == dataclasses.replace(approach_model_without_recolour(), recipe="avoid")
     assert recipes.collect_config("avoid") == recipes.collect_config("approach")
     given = dict(model="m", algo="actor-critic", task="avoid", starts="real")
     by_hand = C.apply_overrides(LearnConfig(**given), [f for f in APPROACH_LEARN if not f.startswith("reach=")])
@@ -65,7 +69,7 @@ def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid():
 
 def test_obstacle_recipe_is_the_approach_pipeline_recorded_with_the_pipe_exploring_wider():
     assert recipes.collect_config("obstacle") == dataclasses.replace(recipes.collect_config("approach"), obstacle=True)
-    assert recipes.model_config("obstacle", "d") == dataclasses.replace(recipes.model_config("approach", "d"),
+    assert recipes.model_config("obstacle", "d") == dataclasses.replace(approach_model_without_recolour(),
                                                                          recipe="obstacle")
     assert recipes.learn_config("obstacle") == dataclasses.replace(recipes.learn_config("approach"), recipe="obstacle",
                                                                    init_std=0.5, turn=0.0, stop=0.0)

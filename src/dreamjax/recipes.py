@@ -106,7 +106,7 @@ PAPER = Recipe(
 
 APPROACH = Recipe(
     name="approach",
-    summary="the best approach pipeline: 5,000 actions with far starts and straight runs, the fvs_gsvpsc_t model, a turn cost, a 0.5 m stop",
+    summary="the best approach pipeline: 5,000 actions with far starts and straight runs, the fvs_gsvpsc_t model with recoloured targets, a turn cost, a 0.5 m stop",
     doc="""Its learner pays ``turn=0.5`` per dreamed step for its rotations: on the model of a
     recording made with seed 1, learner seeds 0-4 (docs/learning.md), it lifted the mean
     online at seen targets from 79.6% to 83.6% (81-90%), at forty unfamiliar objects
@@ -126,10 +126,15 @@ APPROACH = Recipe(
     91%/92%; 0.5 is the smallest stop at which both still end at least 80% of their trials
     by the stop rule, not by running out of steps. On the reported trials, recording 0's
     model, learner seeds 0-4: 77.2% at seen targets (72-85%) against 69.4% (64-80%) at
-    0.6 and constant forward's 31%; offline 78.0% (70.8-85.2%) against 62.8%
-    (docs/learning.md).""",
+    0.6 and constant forward's 31%; offline 78.0% (70.8-85.2%) against 62.8%.
+
+    Its model repaints the target in half of its training windows (``train.recolour=0.5``,
+    random hue and gain): on recording 0, learner seeds 0-4, online 61.4% at forty
+    unfamiliar objects (43-71%) against 23.2% without and constant forward's 33%, 81.4%
+    at seen targets (80-82%) against 77.2%, offline 75.8% (72.2-79.8%) against 78.0% and
+    constant forward's 61.6% (docs/learning.md). Not yet measured on recording 1.""",
     collect=_APPROACH_COLLECT,
-    model=_APPROACH_MODEL,
+    model={**_APPROACH_MODEL, "train.recolour": 0.5},
     learn={**_APPROACH_LEARN, "turn": 0.5, "stop": 0.5},
 )
 
@@ -141,8 +146,8 @@ _HALF_WIDTH = {"model.encoder_channels": (16, 32, 64, 128), "model.decoder_chann
 QUICK = Recipe(
     name="quick",
     summary="the approach pipeline at half the network widths and 12 of its 16 joint epochs, for the quickstart",
-    doc="""The approach recipe's recording and learner (without its turn cost, not
-    measured on this model); every network at half its width
+    doc="""The approach recipe's recording and learner (without its turn cost, stop and
+    recolouring, not measured on this model); every network at half its width
     (encoder 16-128 channels, state 2x2x128, F 256-256-128) and 12 joint epochs (learning
     rate x0.1 after 9) before the 8 transition-only epochs. Measured in docs/learning.md
     (the quickstart): what it costs and what it keeps against the approach recipe.""",
@@ -156,8 +161,8 @@ AVOID = Recipe(
     summary="avoiding the target with the approach recipe's recording and model: +d_v per step, -100 at the goal",
     doc="""The approach recipe's recording and model (the goal detector that ends an
     approach is the collision an avoider must not reach) and its actor-critic learner
-    for the avoid task (paper Section 6.3), without ``reach`` (an approach term) and
-    without the turn cost (measured before it).
+    for the avoid task (paper Section 6.3), without ``reach`` and ``stop`` (approach
+    terms) and without the turn cost and the model's recolouring (measured before them).
     Measured at learner seeds 0 and 1 on the approach quickstart's model
     (docs/learning.md): online 79% and 73% of trials at seen targets never within 20 cm
     (mean final gaps 2.05 and 1.86 m) against constant forward's 48%, offline 83% and
@@ -171,9 +176,10 @@ OBSTACLE = Recipe(
     name="obstacle",
     summary="approaching the target past a standing pipe (paper Table VIII): the approach recipe, recorded and evaluated with the pipe, its learner exploring wider",
     doc="""The approach recipe's collection with ``obstacle`` (every episode places a
-    standing pipe on the robot-target segment, partly hiding the target), its model and
-    its learner with ``init_std=0.5`` in place of 0.1 and without the turn cost (the way
-    past the pipe is a slide of opposite turns); the quickstart evaluates it online
+    standing pipe on the robot-target segment, partly hiding the target), its model
+    (without recolouring, measured before it) and its learner with ``init_std=0.5`` in
+    place of 0.1 and without the turn cost and stop (the way past the pipe is a slide of
+    opposite turns); the quickstart evaluates it online
     in the same world. Offline success dead-reckons from the held-out recording's frames
     and does not see the pipe. Measured on the recipe's model at recording seed 0
     (docs/learning.md, "The obstacle world"), learner seeds 0-4: online 24.8% at seen
