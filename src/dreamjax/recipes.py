@@ -116,8 +116,8 @@ APPROACH = Recipe(
     31%, 32.0% at forty unfamiliar objects against 31%, offline 60.4% (56.0-62.8%)
     against 50.8%; on a model of a second recording (seed 1): 79.6% (61-89%) against
     36%, 38.8% against 34%, offline 71.2% (52.2-84.4%) against 62.6%. Its model's 24
-    epochs take about 15 minutes alone on a 2-core AMD EPYC with AVX-512 and about 17 on
-    one without (docs/performance.md).
+    epochs took about 15 minutes alone on a 2-core AMD EPYC with AVX-512 and about 17 on
+    one without (docs/performance.md), before its recolouring; with it 20.5 on the latter.
 
     Where it acts (evaluations, export) it stops at ``stop=0.5`` m, not at the dream's
     ``reach=0.6``: at 0.6, on recording 0's model, 16-30 of each learner seed's 100
