@@ -295,6 +295,11 @@ class Recording:
     def image_size(self) -> tuple[int, int]:
         return tuple(self.images.shape[1:3])
 
+    @property
+    def has_target_positions(self) -> bool:
+        """Every frame's pose and target position is known (what P's labels need)."""
+        return self.poses is not None and bool(np.isfinite(self.target_xy).all())
+
     def subset(self, episodes) -> "Recording":
         """The recording restricted to the given episode indices."""
         episodes = np.asarray(sorted(int(e) for e in episodes), dtype=np.int64)

@@ -32,7 +32,7 @@ def model_report(model_run: str, data_root: str | None = None, seed: int = 0, pl
     m = metrics.evaluate(model, params, held, seed=seed)
     m.update({"model": model_run, "variant": cfg.model.variant, "ensemble": cfg.model.ensemble, "data": root,
               "evaluated_on": which})
-    if held.poses is not None and np.isfinite(held.target_xy).all():
+    if held.has_target_positions:
         head = metrics.target_head(model, params, held, train.target_labels(held, np.arange(len(held.images))))
         if head is not None:
             m["target_head"] = head

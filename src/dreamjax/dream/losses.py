@@ -366,7 +366,7 @@ NEEDS = {
     "target masks": Need("the target masks of train.target_weight > 0", lambda c, r: c.train.target_weight > 0,
                          lambda c, r: f"train.target_weight={c.train.target_weight:g}"),
     "poses": Need("every frame's pose and target position (the recording's fields 'poses' and 'target_xy')",
-                  lambda c, r: r.poses is not None and bool(np.isfinite(r.target_xy).all()), later=True),
+                  lambda c, r: r.has_target_positions, later=True),
     "segmentation": Need("segmentation masks (record with `collect --segmentation`)",
                          lambda c, r: _has_segmentation(r), later=True),
 }

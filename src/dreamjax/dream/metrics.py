@@ -90,8 +90,8 @@ def target_head(model: DreamingModel, params, rec: data.Recording, labels, batch
     without a target head."""
     if model.target_head is None:
         return None
-    fn = jax.jit(lambda p, x: model.target_read(p, model.state(p, x)) if model.cfg.target_view
-                 else (model.target_position(p, model.state(p, x)), jnp.zeros(x.shape[:1])))
+    read = model.target_read if model.cfg.target_view else lambda p, s: (model.target_position(p, s), None)
+    fn = jax.jit(lambda p, x: read(p, model.state(p, x)))
     out = [fn(params, rec.images[i : i + batch]) for i in range(0, len(rec.images), batch)]
     pos = np.concatenate([np.asarray(o[0]) for o in out])
     seen = np.asarray(labels)[:, 2] > 0

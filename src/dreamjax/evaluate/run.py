@@ -35,18 +35,18 @@ def evaluate_policy(policy_run: str, mode: str = "offline", trials: int = 500, s
         raise ValueError(f"--trials must be >= 1, got {trials}")
     mrun = run.model_path(policy_run, model)
     cfg, model, mparams, policy, pparams = run.load_policy_at(policy_run, mrun)
+    model_cfg = train.load_run_config(mrun)[0]
     if stop is not None:
         if export:
             raise ValueError("--stop replaces the JAX policy's stop rule; an export carries its own (export again "
                              "from a policy learned with --set stop=D)")
         cfg = dataclasses.replace(cfg, stop=stop)
-        check_reward_needs(cfg, train.load_run_config(mrun)[0])
+        check_reward_needs(cfg, model_cfg)
     mcfg = model.cfg
     if mode == "offline":
         if targets or obstacle or export or precision != "float32" or dream_replay:
             raise ValueError("--targets, --obstacle, --export, --precision and --dream-replay are for --mode online; "
                              "offline dreams on the recording's frames")
-        model_cfg = train.load_run_config(mrun)[0]
         root = data_root or model_cfg.data
         rec = train.model_inputs(data.load(root), mcfg)
         rec, which = metrics.held_out(rec, model_cfg, runs.read_json(os.path.join(mrun, "config.json")))
