@@ -130,6 +130,31 @@ def test_reach_counts_a_goal_only_where_the_target_head_agrees():
     np.testing.assert_array_equal(plain.returns, [99, 99, 99, 0])
 
 
+class NearingModel(AimingModel):
+    """AimingModel whose target comes half a metre nearer (P's forward offset) every step."""
+
+    def step(self, params, s, a):
+        return s + jnp.array([1.0, 0.0, -0.5 / R.TARGET_SCALE_M, 0.0, 0.0])
+
+
+def test_margin_counts_an_avoid_collision_where_the_target_head_puts_the_target_near():
+    """margin d (avoid): a collision (-100, the end) also where P puts the target in view
+    within d metres, whether or not H fires; H's own collisions still count."""
+    u = 1.0 / R.TARGET_SCALE_M
+    s0 = jnp.array([[0.0, 9.0, 2.25 * u, 0.0, 50.0],   # 1.75, 1.25, 0.75 m: within 1 m at step 3
+                    [0.0, 9.0, 2.25 * u, 0.0, -50.0],  # the same, out of view: never
+                    [0.0, 2.0, 9.0 * u, 0.0, 50.0],    # far, but H fires at step 2
+                    [0.0, 9.0, 0.5 * u, 0.0, 50.0]])   # within 1 m at the start: no step
+    d = R.rollout(NearingModel(), None, forward, None, make_key(0), s0, horizon=4, task="avoid", margin=1.0)
+    np.testing.assert_array_equal(d.mask, [[1, 1, 1, 0], [1, 1, 1, 1], [1, 1, 0, 0], [0, 0, 0, 0]])
+    np.testing.assert_allclose(d.rewards, [[0.1, 0.1, 0.1 - 100, 0], [0.1] * 4, [0.1, 0.1 - 100, 0, 0], [0] * 4],
+                               atol=1e-5)
+    plain = R.rollout(NearingModel(), None, forward, None, make_key(0), s0, horizon=4, task="avoid")
+    np.testing.assert_allclose(plain.returns, [0.4, 0.4, 0.2 - 100, 0.4], atol=1e-5)
+    with pytest.raises(ValueError, match="margin > 0 needs the avoid task"):
+        R.rollout(NearingModel(), None, forward, None, make_key(0), s0, horizon=4, margin=1.0)
+
+
 def test_avoid_reward_is_speed_in_metres_and_minus_100_at_the_goal():
     s0 = jnp.array([[0.0, 2.0]])
     d = R.rollout(CountingModel(), None, forward, None, make_key(0), s0, horizon=4, task="avoid")

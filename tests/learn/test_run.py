@@ -256,6 +256,26 @@ def test_aim_lowers_each_dreamed_return_by_the_bearing_cost(algo):
 
 
 @pytest.mark.parametrize("algo", ["actor-critic", "cmaes"])
+def test_margin_reaches_each_learners_avoid_dream(algo):
+    """margin d, avoid, with P saying "in view" on every state: the widest margin makes
+    every start a collision (no step taken), the narrowest leaves the plain dream."""
+    from dreamjax.learn import actor_critic, cmaes
+    from dreamjax.rng import make_key
+
+    model, mparams, s0 = _untrained_model("model.target_head=true", "model.target_view=true")
+    in_view = shift_view_logit(mparams, 1e4)
+    maker = actor_critic.make if algo == "actor-critic" else cmaes.make
+    out = {}
+    for d in (0.0, 1e-9, 1e9):
+        learner = maker(model, in_view, cfg("unused", algo, "task=avoid", f"margin={d}"))
+        _, out[d] = jax.jit(learner.update)(make_key(2), learner.init(make_key(3)), s0)
+    assert out[1e9]["return"] == 0.0
+    assert out[1e-9]["return"] == out[0.0]["return"] != 0.0
+    if algo == "actor-critic":
+        assert out[1e9]["length"] == 0.0 and out[0.0]["length"] > 0.0
+
+
+@pytest.mark.parametrize("algo", ["actor-critic", "cmaes"])
 def test_init_action_starts_the_actor_at_that_constant_action(algo):
     """init_action: the first actor of the gradient learners and CMA-ES's first mean
     act (nearly) that action from every state; without it they act state-dependently
@@ -346,6 +366,11 @@ def test_bad_inputs_are_clear_errors(tiny_run, tmp_path, capsys):
     with pytest.raises(run.LearnError, match="model.ensemble=1"):
         run.learn(str(tmp_path / "pen"), cfg(tiny_run, "reinforce", "penalty=1"), progress=False)
     assert not os.path.exists(tmp_path / "pen")
+    with pytest.raises(ValueError, match="margin=1 needs the avoid task; got task=approach"):
+        cfg(tiny_run, "reinforce", "margin=1")
+    with pytest.raises(run.LearnError, match="margin=1 needs the target head's in-view output"):
+        run.learn(str(tmp_path / "margin"), cfg(tiny_run, "reinforce", "task=avoid", "margin=1"), progress=False)
+    assert not os.path.exists(tmp_path / "margin")
     for name in ("aim", "reach", "stop", "shaping"):
         with pytest.raises(ValueError, match=f"{name}=1 needs the approach task .*; got task=avoid"):
             cfg(tiny_run, "reinforce", "task=avoid", f"{name}=1")

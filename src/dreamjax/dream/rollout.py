@@ -36,6 +36,13 @@ otherwise find actions under which H alone fires in the dream but the robot bare
 moves (measured in docs/model.md); fooling two heads trained on different labels at once
 is harder (beyond the paper, as the ensemble's every-member rule).
 
+With ``margin`` d > 0 (avoid; the same kind of model) a collision also counts where P
+puts the target in view within d metres, whether or not H fires: H fires only where the
+robot faces the target at the goal's distance, so an avoider that passes a target at
+its side, or closer than the goal's distance while turning away, pays nothing in the
+dream for what fails online (within 20 cm). The margin widens the forbidden zone around
+what P sees (beyond the paper; measured in docs/learning.md).
+
 With ``shaping`` w > 0 (approach) every step also gets w [H(s_t+1) - H(s_t)], the
 potential-based shaping of Ng et al. (1999) with the potential w H: summed over a
 trajectory it adds w [H(s_end) - H(s_0)], so it leaves the goal reward in charge but
@@ -93,12 +100,22 @@ def turn_cost(action):
     return (jnp.abs(action[..., 0]) + jnp.abs(action[..., 2])) / TURN_UNIT_DEG
 
 
+def near_target(model: DreamingModel, params, s, d: float):
+    """(B,) bool: P puts the target in view and within d metres in s (B, *state)."""
+    p, view = model.target_read(params, s)
+    return (jnp.linalg.norm(p * TARGET_SCALE_M, axis=-1) < d) & (view > 0.0)
+
+
 def agreed_goal(model: DreamingModel, params, s, g, reach: float):
     """(B,) H's goal probabilities g where P puts the target in view and within
     ``reach`` metres in s (B, *state), else 0."""
-    p, view = model.target_read(params, s)
-    near = (jnp.linalg.norm(p * TARGET_SCALE_M, axis=-1) < reach) & (view > 0.0)
-    return jnp.where(near, g, 0.0)
+    return jnp.where(near_target(model, params, s, reach), g, 0.0)
+
+
+def margin_hit(model: DreamingModel, params, s, g, margin: float):
+    """(B,) the avoid task's collision probabilities: 1 where P puts the target in view
+    within ``margin`` metres in s (B, *state), else H's g."""
+    return jnp.where(near_target(model, params, s, margin), 1.0, g)
 
 
 def aim_cost(model: DreamingModel, params, s):
@@ -140,7 +157,7 @@ class Dream(NamedTuple):
 def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizon: int = 30,
             task: str = "approach", actions=None, terminate: bool = True, keep_states: bool = False,
             penalty: float = 0.0, aim: float = 0.0, reach: float = 0.0, shaping: float = 0.0,
-            turn: float = 0.0, noise=None) -> Dream:
+            turn: float = 0.0, margin: float = 0.0, noise=None) -> Dream:
     """Dream B trajectories from s0 (B, *state).
 
     ``policy(policy_params, key, s) -> (actions (B, 3) physical, u (B, 3))``; or
@@ -148,7 +165,8 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
     taken from ``actions``). ``terminate=False`` runs all T steps regardless of H;
     ``penalty`` lambda subtracts lambda u_t from every step's reward, ``aim`` w the
     aiming cost of :func:`aim_cost` (approach only); ``reach`` d > 0 counts a goal only
-    where P agrees (:func:`agreed_goal`); ``shaping`` w adds w [H(s_t+1) - H(s_t)] to
+    where P agrees (:func:`agreed_goal`); ``margin`` d > 0 (avoid) also counts a collision
+where P puts the target within d m (:func:`margin_hit`); ``shaping`` w adds w [H(s_t+1) - H(s_t)] to
     every step's reward (approach only); ``turn`` w subtracts w :func:`turn_cost` of
     every step's action; ``noise`` sigma (*state) adds sigma eps to every
     predicted state (the module's docstring).
@@ -159,7 +177,15 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
     if (aim or reach) and (task != "approach" or not model.cfg.target_view):
         raise ValueError("aim > 0 and reach > 0 need the approach task and a model whose target head tells whether "
                          "the target is in view (train.target_view_weight > 0)")
-    goal_prob = lambda s, g: agreed_goal(model, params, s, g, reach) if reach else g
+    if margin and (task != "avoid" or not model.cfg.target_view):
+        raise ValueError("margin > 0 needs the avoid task and a model whose target head tells whether the target "
+                         "is in view (train.target_view_weight > 0)")
+    if reach:
+        goal_prob = lambda s, g: agreed_goal(model, params, s, g, reach)
+    elif margin:
+        goal_prob = lambda s, g: margin_hit(model, params, s, g, margin)
+    else:
+        goal_prob = lambda s, g: g
     b = s0.shape[0]
     if actions is not None:
         horizon = actions.shape[1]

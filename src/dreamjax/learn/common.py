@@ -75,6 +75,7 @@ class MPCConfig:
 REWARD_NEEDS = {
     "approach": Need("the approach task (it reads the target or the goal)", lambda c, m: c.task == "approach",
                      lambda c, m: f"task={c.task}"),
+    "avoid": Need("the avoid task", lambda c, m: c.task == "avoid", lambda c, m: f"task={c.task}"),
     "real starts": Need("real starts (starts real or combined)", lambda c, m: c.starts != "random",
                         lambda c, m: f"starts={c.starts}"),
     "ensemble": Need("a transition ensemble (train the model with --set model.ensemble=5)",
@@ -88,6 +89,7 @@ REWARD_TERMS = (
     Term("aim", ("approach", "in-view head")),
     Term("reach", ("approach", "in-view head")),
     Term("stop", ("approach", "in-view head")),
+    Term("margin", ("avoid", "in-view head")),
     Term("shaping", ("approach",)),
     Term("view_starts", ("real starts", "in-view head")),
 )
@@ -114,7 +116,10 @@ class LearnConfig:
     the target in view within d m (``dream.rollout.agreed_goal``; beyond the paper);
     ``stop`` d > 0 metres replaces ``reach``'s d where the policy acts (evaluate, the
     export, the robot) and not in its dreams: it stops only where P puts the target
-    within d m (0: ``reach``'s d; :attr:`stop_reach`; beyond the paper);
+    within d m (0: ``reach``'s d; :attr:`stop_reach`; beyond the paper); ``margin``
+    d > 0 metres, avoid, with the same kind of model, also counts a dreamed collision
+    where P puts the target in view within d m (``dream.rollout.margin_hit``; beyond
+    the paper);
     ``shaping`` w, approach, the potential-based shaping w [H(s_t+1) - H(s_t)] of
     every dreamed step of those learners (``dream.rollout``; beyond the paper);
     ``turn`` w, the control cost w (|d_alpha| + |d_omega|) / 30 degrees of every
@@ -144,6 +149,7 @@ class LearnConfig:
     aim: float = 0.0
     reach: float = 0.0
     stop: float = 0.0
+    margin: float = 0.0
     shaping: float = 0.0
     turn: float = 0.0
     init_action: tuple[float, ...] = ()
@@ -161,7 +167,7 @@ class LearnConfig:
         R.check_task(self.task)
         if self.starts not in R.STARTS:
             raise ValueError(f"starts must be one of {R.STARTS}, got {self.starts!r}")
-        for name in ("penalty", "aim", "reach", "stop", "shaping", "turn", "noise"):
+        for name in ("penalty", "aim", "reach", "stop", "margin", "shaping", "turn", "noise"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         check_reward_needs(self)
@@ -187,7 +193,7 @@ class LearnConfig:
     def rewards(self) -> dict:
         """The reward terms beyond the paper's, as ``dream.rollout``'s keywords."""
         return {"penalty": self.penalty, "aim": self.aim, "reach": self.reach, "shaping": self.shaping,
-                "turn": self.turn}
+                "turn": self.turn, "margin": self.margin}
 
     @property
     def stop_reach(self) -> float:
