@@ -55,15 +55,17 @@ def test_quick_recipe_is_approach_at_half_width_and_fewer_joint_epochs():
 
 
 def approach_model_without_recolour():
-    """The approach model as quick, avoid and obstacle were measured with (before recolouring)."""
+    """The approach model as quick and obstacle were measured with (before recolouring)."""
     return C.apply_overrides(recipes.model_config("approach", "d"), ["train.recolour=0"])
 
 
-def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid():
-    assert recipes.model_config("avoid", "d") == dataclasses.replace(approach_model_without_recolour(), recipe="avoid")
+def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid_wide_and_with_a_margin():
+    assert recipes.model_config("avoid", "d") == dataclasses.replace(recipes.model_config("approach", "d"),
+                                                                      recipe="avoid")
     assert recipes.collect_config("avoid") == recipes.collect_config("approach")
     given = dict(model="m", algo="actor-critic", task="avoid", starts="real")
-    by_hand = C.apply_overrides(LearnConfig(**given), [f for f in APPROACH_LEARN if not f.startswith("reach=")])
+    fields = [f for f in APPROACH_LEARN if not f.startswith(("reach=", "init_std="))] + ["init_std=0.5", "margin=0.8"]
+    by_hand = C.apply_overrides(LearnConfig(**given), fields)
     assert recipes.learn_config("avoid", model="m") == dataclasses.replace(by_hand, recipe="avoid")
 
 

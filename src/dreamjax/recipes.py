@@ -104,6 +104,9 @@ PAPER = Recipe(
     (docs/learning.md).""",
 )
 
+# The approach recipe's model: targets repainted in half of the training windows.
+_RECOLOURED_MODEL = {**_APPROACH_MODEL, "train.recolour": 0.5}
+
 APPROACH = Recipe(
     name="approach",
     summary="the best approach pipeline: 5,000 actions with far starts and straight runs, the fvs_gsvpsc_t model with recoloured targets, a turn cost, a 0.5 m stop",
@@ -132,9 +135,11 @@ APPROACH = Recipe(
     random hue and gain): on recording 0, learner seeds 0-4, online 61.4% at forty
     unfamiliar objects (43-71%) against 23.2% without and constant forward's 33%, 81.4%
     at seen targets (80-82%) against 77.2%, offline 75.8% (72.2-79.8%) against 78.0% and
-    constant forward's 61.6% (docs/learning.md). Not yet measured on recording 1.""",
+    constant forward's 61.6% (docs/learning.md); on recording 1, 64.2% at the forty
+    (57-71%), 84.2% at seen targets (80-87%), offline 75.7% (58.8-86.0%) against
+    63.2%.""",
     collect=_APPROACH_COLLECT,
-    model={**_APPROACH_MODEL, "train.recolour": 0.5},
+    model=_RECOLOURED_MODEL,
     learn={**_APPROACH_LEARN, "turn": 0.5, "stop": 0.5},
 )
 
@@ -158,18 +163,22 @@ QUICK = Recipe(
 
 AVOID = Recipe(
     name="avoid",
-    summary="avoiding the target with the approach recipe's recording and model: +d_v per step, -100 at the goal",
+    summary="avoiding the target with the approach recipe's recording and model: +d_v per step, -100 at a collision, exploring wide, a 0.8 m margin",
     doc="""The approach recipe's recording and model (the goal detector that ends an
     approach is the collision an avoider must not reach) and its actor-critic learner
-    for the avoid task (paper Section 6.3), without ``reach`` and ``stop`` (approach
-    terms) and without the turn cost and the model's recolouring (measured before them).
-    Measured at learner seeds 0 and 1 on the approach quickstart's model
-    (docs/learning.md): online 79% and 73% of trials at seen targets never within 20 cm
-    (mean final gaps 2.05 and 1.86 m) against constant forward's 48%, offline 83% and
-    84.2% against 36%.""",
+    for the avoid task (paper Section 6.3), without ``reach``, ``stop`` and the turn
+    cost (approach terms), with ``init_std=0.5`` in place of 0.1 and ``margin=0.8``: a
+    dreamed collision also where the target head puts the target in view within 0.8 m.
+    On the approach recipe's model of recording 0 (docs/learning.md, "Avoid"), learner
+    seeds 0-4: online 83.6% of trials at seen targets never within 20 cm (65-95%, mean
+    final gap 1.86 m) and 73.8% at forty unfamiliar objects, against constant forward's
+    48% and 48%, offline 78.4% against 21.4%; on recording 1's model, seeds 0 and 1: 76%
+    and 81% at seen targets. Without the two fields, learner seed 0 on trials apart from
+    the reported ones: 63%; with either alone 86-87%. Short of the 95% aimed at.""",
     collect=_APPROACH_COLLECT,
-    model=_APPROACH_MODEL,
-    learn={**{k: v for k, v in _APPROACH_LEARN.items() if k != "reach"}, "task": "avoid"},
+    model=_RECOLOURED_MODEL,
+    learn={**{k: v for k, v in _APPROACH_LEARN.items() if k != "reach"}, "task": "avoid", "init_std": 0.5,
+           "margin": 0.8},
 )
 
 OBSTACLE = Recipe(
