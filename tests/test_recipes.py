@@ -42,26 +42,26 @@ def test_approach_recipe_is_the_command_line_it_replaces():
     assert recipes.collect_config("approach") == by_hand
 
 
+def approach_model_without_recolour():
+    """The approach model as quick and obstacle were measured with (before recolouring)."""
+    return C.apply_overrides(recipes.model_config("approach", "d"), ["train.recolour=0"])
+
+
 def test_quick_recipe_is_approach_at_half_width_and_fewer_joint_epochs():
-    quick, approach = recipes.model_config("quick", "d"), recipes.model_config("approach", "d")
-    half = C.apply_overrides(approach, ["model.encoder_channels=[16,32,64,128]",
-                                        "model.decoder_channels=[128,64,32,16,3]", "model.state_channels=128",
-                                        "model.transition_channels=[256,256,128]", "train.epochs=12",
-                                        "train.lr_decay_every=9", "train.recolour=0"])
+    quick = recipes.model_config("quick", "d")
+    half = C.apply_overrides(approach_model_without_recolour(), [
+        "model.encoder_channels=[16,32,64,128]", "model.decoder_channels=[128,64,32,16,3]",
+        "model.state_channels=128", "model.transition_channels=[256,256,128]", "train.epochs=12",
+        "train.lr_decay_every=9"])
     assert quick == dataclasses.replace(half, recipe="quick")
     assert recipes.collect_config("quick") == recipes.collect_config("approach")
     assert recipes.learn_config("quick") == dataclasses.replace(recipes.learn_config("approach"), recipe="quick",
                                                                 turn=0.0, stop=0.0)
 
 
-def approach_model_without_recolour():
-    """The approach model as quick and obstacle were measured with (before recolouring)."""
-    return C.apply_overrides(recipes.model_config("approach", "d"), ["train.recolour=0"])
-
-
 def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid_wide_and_with_a_margin():
     assert recipes.model_config("avoid", "d") == dataclasses.replace(recipes.model_config("approach", "d"),
-                                                                      recipe="avoid")
+                                                                     recipe="avoid")
     assert recipes.collect_config("avoid") == recipes.collect_config("approach")
     given = dict(model="m", algo="actor-critic", task="avoid", starts="real")
     fields = [f for f in APPROACH_LEARN if not f.startswith(("reach=", "init_std="))] + ["init_std=0.5", "margin=0.8"]

@@ -165,11 +165,11 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
     taken from ``actions``). ``terminate=False`` runs all T steps regardless of H;
     ``penalty`` lambda subtracts lambda u_t from every step's reward, ``aim`` w the
     aiming cost of :func:`aim_cost` (approach only); ``reach`` d > 0 counts a goal only
-    where P agrees (:func:`agreed_goal`); ``margin`` d > 0 (avoid) also counts a collision
-where P puts the target within d m (:func:`margin_hit`); ``shaping`` w adds w [H(s_t+1) - H(s_t)] to
-    every step's reward (approach only); ``turn`` w subtracts w :func:`turn_cost` of
-    every step's action; ``noise`` sigma (*state) adds sigma eps to every
-    predicted state (the module's docstring).
+    where P agrees (:func:`agreed_goal`); ``margin`` d > 0 (avoid) also counts a
+    collision where P puts the target within d m (:func:`margin_hit`); ``shaping`` w
+    adds w [H(s_t+1) - H(s_t)] to every step's reward (approach only); ``turn`` w
+    subtracts w :func:`turn_cost` of every step's action; ``noise`` sigma (*state)
+    adds sigma eps to every predicted state (the module's docstring).
     """
     check_task(task)
     if shaping and task != "approach":
