@@ -667,6 +667,35 @@ def test_recolour_repaints_a_share_of_the_windows_targets_with_one_map_each():
         np.testing.assert_allclose(m @ np.ones(3), gain, atol=0.05)  # the grey axis of the same map
 
 
+def test_recolour_saturation_scales_the_colour_off_the_grey_axis():
+    """train.recolour_saturation s: a repainted pixel's offset from its grey level is
+    scaled by c ~ U(1 - s, 1 + s) (grey copies near c = 0, vivid ones near 1 + s), its
+    grey level only by the gain; grey stays grey; saturation 0 is the plain repainting."""
+    b, s = 256, 1.0
+    frames = np.zeros((b, 2, 4, 4, 4), np.uint8)
+    frames[..., :3] = 100
+    frames[:, :, 0, 0] = (130, 100, 100, 255)  # a dull red target pixel
+    frames[:, :, 1, 1, 3] = 255  # and a grey one
+    batch = train.data.Batch(image=frames[:, 0], action=np.ones((b, 3), np.float32), next_image=frames[:, 1],
+                             next_goal=np.zeros(b, bool))
+    plain = augment.recolour_batch(make_key(2), batch, 1.0)
+    for x, y in zip(plain, augment.recolour_batch(make_key(2), batch, 1.0, 0.0)):
+        np.testing.assert_array_equal(x, y)
+    out = np.asarray(augment.recolour_batch(make_key(2), batch, 1.0, s).image, np.float64)
+    np.testing.assert_allclose(np.ptp(out[:, 1, 1, :3], axis=1), 0, atol=1)
+    px = out[:, 0, 0, :3]
+    grey = px.mean(axis=1)
+    np.testing.assert_allclose(grey / 110, out[:, 1, 1, :3].mean(axis=1) / 100, atol=0.02)  # one gain for both
+    c = np.linalg.norm(px - grey[:, None], axis=1) / grey / (np.linalg.norm([20, -10, -10]) / 110)
+    assert c.min() > -0.05 and c.max() < 1 + s + 0.05
+    assert (c < 0.3).mean() > 0.05 and (c > 1.7).mean() > 0.05
+    with pytest.raises(ValueError, match=r"train.recolour_saturation must be in \[0, 1\], got 1.5"):
+        train.TrainConfig(recolour=0.5, recolour_saturation=1.5)
+    with pytest.raises(ValueError, match="train.recolour_saturation=0.3 changes repainted targets: it needs "
+                                         "train.recolour > 0"):
+        train.TrainConfig(recolour_saturation=0.3)
+
+
 def test_recolour_trains_on_repainted_targets_and_needs_the_masks(tiny_recording, seg_recording, tmp_path):
     with pytest.raises(ValueError, match=r"train.recolour must be in \[0, 1\], got 1.5"):
         tiny_cfg(seg_recording, "train.target_weight=5", "train.recolour=1.5")

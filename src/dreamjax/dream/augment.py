@@ -69,21 +69,27 @@ def hue_rotation(theta):
     return c * np.eye(3, dtype=np.float32) + (1 - c) * np.outer(u, u) + s * cross
 
 
-def recolour_batch(key, batch, p: float):
+def recolour_batch(key, batch, p: float, saturation: float = 0.0):
     """``train.recolour`` p (beyond the paper; domain randomisation of object colours,
     Tobin et al. 2017): with probability p a window's target pixels (its images'
-    fourth channel > 0, from ``train.target_weight``) are repainted, RGB -> clip(g R x)
-    with R a random hue rotation (:func:`hue_rotation`, angle uniform in [0, 2 pi)) and
-    g ~ U(1 - RECOLOUR_GAIN, 1 + RECOLOUR_GAIN), the same for every image of the
-    window: against seven recorded targets the model then meets targets of every
-    colour. Everything else stays, the masks too."""
+    fourth channel > 0, from ``train.target_weight``) are repainted, RGB -> clip(g S R x)
+    with R a random hue rotation (:func:`hue_rotation`, angle uniform in [0, 2 pi)),
+    g ~ U(1 - RECOLOUR_GAIN, 1 + RECOLOUR_GAIN) and S = J + c (I - J), J = u u^T the
+    projection on the grey axis, c ~ U(1 - saturation, 1 + saturation)
+    (``train.recolour_saturation``; S = I at 0, a grey copy at c = 0), the same for every
+    image of the window: against seven recorded targets the model then meets targets
+    of every colour, and with a saturation jitter dull ones too. Everything else stays,
+    the masks too."""
     k_on, k_theta, k_gain = jax.random.split(key, 3)
     b = batch.action.shape[0]
     on = jax.random.bernoulli(k_on, p, (b,))
     theta = jax.random.uniform(k_theta, (b,), maxval=2 * np.pi)
     gain = jax.random.uniform(k_gain, (b,), minval=1 - RECOLOUR_GAIN, maxval=1 + RECOLOUR_GAIN)
     paint = hue_rotation(theta) * gain[:, None, None]  # (B, 3, 3)
-
+    if saturation:
+        c = jax.random.uniform(jax.random.fold_in(key, 3), (b, 1, 1), minval=1 - saturation, maxval=1 + saturation)
+        grey = np.full((3, 3), 1 / 3, np.float32)
+        paint = (grey + c * (np.eye(3, dtype=np.float32) - grey)) @ paint
     def repaint(x):
         m = paint.reshape(b, *[1] * (x.ndim - 2), 3, 3)
         rgb = x[..., :3].astype(jnp.float32)
