@@ -43,6 +43,22 @@ def test_avoid_forces_20cm_and_fails_when_passing_near_the_target():
     assert far["success"] and far["final_gap_m"] > 0.2
 
 
+def test_escapable_tells_hopeless_avoid_starts_from_passable_ones():
+    """Facing a target 0.3 m ahead, no turn of at most 30 deg before a forced 20 cm move
+    keeps 20 cm off; 0.6 m ahead, or 0.3 m with the target 60 deg aside, one does."""
+    r = 0.1
+    ahead = lambda gap: (gap + R_ROBOT + r, 0.0)
+    assert not common.escapable((0.0, 0.0, 0.0), ahead(0.3), r)
+    assert common.escapable((0.0, 0.0, 0.0), ahead(0.6), r)
+    d = 0.3 + R_ROBOT + r
+    assert common.escapable((0.0, 0.0, 0.0), (d * math.cos(math.radians(60)), d * math.sin(math.radians(60))), r)
+    records = [{"success": s, "final_gap_m": 1.0, "steps": 30, "escapable": e}
+               for s, e in ((False, False), (True, True), (False, True), (True, True))]
+    out = common.summarize("avoid", "online", records)
+    assert out["success_rate"] == 0.5 and out["escapable_rate"] == 0.75
+    assert out["success_rate_escapable"] == pytest.approx(2 / 3)
+
+
 def test_segment_gap_is_the_closest_approach():
     assert common.segment_gap((0, 0), (2, 0), (1, 1), 0.1) == pytest.approx(1 - R_ROBOT - 0.1)
     assert common.segment_gap((0, 0), (0.5, 0), (1, 0), 0.1) == pytest.approx(0.5 - R_ROBOT - 0.1)

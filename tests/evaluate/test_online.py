@@ -9,7 +9,7 @@ from dreamjax import actions as A
 from dreamjax import config as C
 from dreamjax.__main__ import main
 from dreamjax.dream import rollout as R
-from dreamjax.evaluate import online
+from dreamjax.evaluate import common, online
 from dreamjax.learn import run
 from dreamjax.rng import make_key
 from dreamjax import geometry
@@ -52,6 +52,8 @@ def test_approach_stops_when_the_goal_detector_fires_and_avoid_forces_speed():
                           progress=False)
     r = res["per_trial"][0]
     assert r["steps"] == 3 and all(a[1] == 20.0 for a in r["actions"])
+    assert r["escapable"] == common.escapable(r["poses"][0], r["target_xy"], r["target_radius_m"])
+    assert res["escapable_rate"] == float(r["escapable"])
 
 
 @pytest.fixture(scope="module")

@@ -48,6 +48,28 @@ def segment_gap(p0, p1, target_xy, target_radius) -> float:
     return float(np.linalg.norm(c - (a + t * d))) - geometry.ROBOT_RADIUS - float(target_radius)
 
 
+ESCAPE_TURNS = np.linspace(-30.0, 30.0, 13)  # deg, the rotations the escape search tries
+
+
+def escapable(pose, target_xy, target_radius) -> bool:
+    """Whether an avoid trial from ``pose`` can pass at all with d_v forced to 20 cm:
+    some first action (d_alpha, d_omega on a 13 x 13 grid over the bounds) and then a
+    full turn either way keep the gap at least SUCCESS_GAP along both moves. Walls and
+    furniture are left out (a contact only stops the robot, which never hurts here), so
+    a start this calls hopeless may still pass; starts facing a target closer than
+    about 0.35 m are hopeless."""
+    for d_alpha in ESCAPE_TURNS:
+        for d_omega in ESCAPE_TURNS:
+            p1, _ = geometry.apply_action(pose, (d_alpha, AVOID_SPEED, d_omega))
+            if segment_gap(pose, p1, target_xy, target_radius) < SUCCESS_GAP:
+                continue
+            for turn in (-30.0, 30.0):
+                p2, _ = geometry.apply_action(p1, (turn, AVOID_SPEED, turn))
+                if segment_gap(p1, p2, target_xy, target_radius) >= SUCCESS_GAP:
+                    return True
+    return False
+
+
 def judge(task: str, final_gap: float, min_gap: float) -> bool:
     if task == "approach":
         return final_gap < SUCCESS_GAP
@@ -60,6 +82,9 @@ def summarize(task: str, mode: str, records: list) -> dict:
     ``dream_goal_rate``, how often the dream's goal rule stopped a trial, and
     ``false_goal_rate``, how often it stopped one that then failed: the share of the
     policy's dreamed successes that the world does not confirm. Where they carry
+    ``escapable`` (avoid) also ``escapable_rate``, the share of trials some action
+    could pass (:func:`escapable`), and ``success_rate_escapable``, the success rate
+    among those. Where they carry
     ``dream_actions`` (online with ``replay``) also ``dream_action_gap``, the mean
     |a_t - a'_t| per action component between the actions taken on real frames and
     those the policy takes in the dream along the same path, and ``dream_state_gap``,
@@ -71,6 +96,10 @@ def summarize(task: str, mode: str, records: list) -> dict:
            "success_rate": float(np.mean(ok)) if ok else 0.0,
            "mean_distance_m": float(np.mean(dist)) if dist else float("nan"),
            "mean_steps": float(np.mean([r["steps"] for r in records])) if records else 0.0}
+    if records and "escapable" in records[0]:
+        can = np.array([r["escapable"] for r in records])
+        out["escapable_rate"] = float(can.mean())
+        out["success_rate_escapable"] = float(np.array(ok)[can].mean()) if can.any() else float("nan")
     if records and "dream_goal" in records[0]:
         fired = np.array([r["dream_goal"] for r in records])
         out["dream_goal_rate"] = float(fired.mean())

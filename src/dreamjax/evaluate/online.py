@@ -163,6 +163,8 @@ def evaluate(decide, task: str, trials: int = 100, seed: int = 0, targets=office
                             "actions": np.asarray(actions).round(3).tolist(),
                             "poses": np.asarray(poses).round(4).tolist(), "final_gap_m": final,
                             "min_gap_m": float(min_gap), "success": bool(common.judge(task, final, min_gap))})
+            if task == "avoid":
+                records[-1]["escapable"] = common.escapable(poses[0], txy, rad)
             if replay and actions:
                 if not stopped:  # the frame after the last step, which the policy did not see
                     frames.append(frame(obs, occupancy))

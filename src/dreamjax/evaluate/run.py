@@ -95,6 +95,9 @@ def format_result(result: dict) -> str:
     lines = [f"{result['policy']}: {result['mode']} {result['task']}: success {100 * result['success_rate']:.1f}% of "
              f"{result['trials']} trials, mean final gap {result['mean_distance_m']:.2f} m, "
              f"{result['mean_steps']:.1f} steps on average{dreamed}"]
+    if "escapable_rate" in result:
+        lines.append(f"{100 * result['escapable_rate']:.1f}% of the trials could pass at all (common.escapable); "
+                     f"success {100 * result['success_rate_escapable']:.1f}% of those")
     if "dream_action_gap" in result:
         da, dv, dw = result["dream_action_gap"]
         lines.append(f"in the dream along the same paths the state is {100 * result['dream_state_gap']:.0f}% of its "
