@@ -59,12 +59,13 @@ def test_quick_recipe_is_approach_at_half_width_and_fewer_joint_epochs():
                                                                 turn=0.0, stop=0.0)
 
 
-def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid_wide_and_with_a_margin():
+def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid_wide_with_a_margin_and_a_turn_cost():
     assert recipes.model_config("avoid", "d") == dataclasses.replace(recipes.model_config("approach", "d"),
                                                                      recipe="avoid")
     assert recipes.collect_config("avoid") == recipes.collect_config("approach")
     given = dict(model="m", algo="actor-critic", task="avoid", starts="real")
-    fields = [f for f in APPROACH_LEARN if not f.startswith(("reach=", "init_std="))] + ["init_std=0.5", "margin=0.8"]
+    fields = [f for f in APPROACH_LEARN if not f.startswith(("reach=", "init_std="))] + ["init_std=0.5", "margin=0.8",
+                                                                                           "turn=0.5"]
     by_hand = C.apply_overrides(LearnConfig(**given), fields)
     assert recipes.learn_config("avoid", model="m") == dataclasses.replace(by_hand, recipe="avoid")
 

@@ -163,22 +163,24 @@ QUICK = Recipe(
 
 AVOID = Recipe(
     name="avoid",
-    summary="avoiding the target with the approach recipe's recording and model: +d_v per step, -100 at a collision, exploring wide, a 0.8 m margin",
+    summary="avoiding the target with the approach recipe's recording and model: +d_v per step, -100 at a collision, exploring wide, a 0.8 m margin, a turn cost",
     doc="""The approach recipe's recording and model (the goal detector that ends an
     approach is the collision an avoider must not reach) and its actor-critic learner
-    for the avoid task (paper Section 6.3), without ``reach``, ``stop`` and the turn
-    cost (approach terms), with ``init_std=0.5`` in place of 0.1 and ``margin=0.8``: a
-    dreamed collision also where the target head puts the target in view within 0.8 m.
-    On the approach recipe's model of recording 0 (docs/learning.md, "Avoid"), learner
-    seeds 0-4: online 83.6% of trials at seen targets never within 20 cm (65-95%, mean
-    final gap 1.86 m) and 73.8% at forty unfamiliar objects, against constant forward's
-    48% and 48%, offline 78.4% against 21.4%; on recording 1's model, seeds 0 and 1: 76%
-    and 81% at seen targets. Without the two fields, learner seed 0 on trials apart from
-    the reported ones: 63%; with either alone 86-87%. Short of the 95% aimed at.""",
+    for the avoid task (paper Section 6.3), without ``reach`` and ``stop`` (approach
+    terms), with ``init_std=0.5`` in place of 0.1, ``margin=0.8`` (a dreamed collision
+    also where the target head puts the target in view within 0.8 m) and the approach
+    learner's turn cost ``turn=0.5``. A dream cannot charge for touching a target the
+    camera no longer sees, and nearly every failure online was one; the turn cost
+    keeps the robot from turning back towards it. Learner seeds 0-4 (docs/learning.md,
+    "Avoid"), online at seen targets never within 20 cm: 90.8% (86-97%) on the
+    approach recipe's model of recording 0 and 85.2% (77-94%) on recording 1's, against
+    83.6% and 78.5% (seeds 0-1) without the turn cost and constant forward's 48%; 2-4%
+    of the trials start where no action can pass. At forty unfamiliar objects 71.6% on
+    recording 0 against 73.8% without it. Short of the 95% aimed at.""",
     collect=_APPROACH_COLLECT,
     model=_RECOLOURED_MODEL,
     learn={**{k: v for k, v in _APPROACH_LEARN.items() if k != "reach"}, "task": "avoid", "init_std": 0.5,
-           "margin": 0.8},
+           "margin": 0.8, "turn": 0.5},
 )
 
 OBSTACLE = Recipe(
