@@ -90,6 +90,7 @@ def recolour_batch(key, batch, p: float, saturation: float = 0.0):
         c = jax.random.uniform(jax.random.fold_in(key, 3), (b, 1, 1), minval=1 - saturation, maxval=1 + saturation)
         grey = np.full((3, 3), 1 / 3, np.float32)
         paint = (grey + c * (np.eye(3, dtype=np.float32) - grey)) @ paint
+
     def repaint(x):
         m = paint.reshape(b, *[1] * (x.ndim - 2), 3, 3)
         rgb = x[..., :3].astype(jnp.float32)

@@ -84,12 +84,11 @@ def summarize(task: str, mode: str, records: list) -> dict:
     policy's dreamed successes that the world does not confirm. Where they carry
     ``escapable`` (avoid) also ``escapable_rate``, the share of trials some action
     could pass (:func:`escapable`), and ``success_rate_escapable``, the success rate
-    among those. Where they carry
-    ``dream_actions`` (online with ``replay``) also ``dream_action_gap``, the mean
-    |a_t - a'_t| per action component between the actions taken on real frames and
-    those the policy takes in the dream along the same path, and ``dream_state_gap``,
-    the mean ||s'_t - Enc(I_t)|| / ||Enc(I_t)||, both over the steps t >= 1 (step 0
-    acts on Enc(I_0) in both)."""
+    among those. Where they carry ``dream_actions`` (online with ``replay``) also
+    ``dream_action_gap``, the mean |a_t - a'_t| per action component between the
+    actions taken on real frames and those the policy takes in the dream along the
+    same path, and ``dream_state_gap``, the mean ||s'_t - Enc(I_t)|| / ||Enc(I_t)||,
+    both over the steps t >= 1 (step 0 acts on Enc(I_0) in both)."""
     ok = [r["success"] for r in records]
     dist = [r["final_gap_m"] for r in records]
     out = {"task": task, "mode": mode, "trials": len(records),
