@@ -58,15 +58,17 @@ def shift_batch(key, batch, shift: int):
 
 
 RECOLOUR_GAIN = 0.4  # a recoloured target's brightness is x U(1 - g, 1 + g)
+GREY_AXIS = np.full(3, 1 / np.sqrt(3), np.float32)  # u, the unit grey direction of RGB
+GREY_PROJECTION = np.outer(GREY_AXIS, GREY_AXIS)  # J = u u^T
 
 
 def hue_rotation(theta):
     """(..., 3, 3) rotations of RGB about the grey axis u = (1, 1, 1) / sqrt(3) by
     ``theta`` (...) radians (Rodrigues): hue turns, grey stays grey."""
-    u = np.full(3, 1 / np.sqrt(3), np.float32)
+    u = GREY_AXIS
     cross = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]], np.float32)
     c, s = jnp.cos(theta)[..., None, None], jnp.sin(theta)[..., None, None]
-    return c * np.eye(3, dtype=np.float32) + (1 - c) * np.outer(u, u) + s * cross
+    return c * np.eye(3, dtype=np.float32) + (1 - c) * GREY_PROJECTION + s * cross
 
 
 def recolour_batch(key, batch, p: float, saturation: float = 0.0):
@@ -88,8 +90,7 @@ def recolour_batch(key, batch, p: float, saturation: float = 0.0):
     paint = hue_rotation(theta) * gain[:, None, None]  # (B, 3, 3)
     if saturation:
         c = jax.random.uniform(jax.random.fold_in(key, 3), (b, 1, 1), minval=1 - saturation, maxval=1 + saturation)
-        grey = np.full((3, 3), 1 / 3, np.float32)
-        paint = (grey + c * (np.eye(3, dtype=np.float32) - grey)) @ paint
+        paint = (GREY_PROJECTION + c * (np.eye(3, dtype=np.float32) - GREY_PROJECTION)) @ paint
 
     def repaint(x):
         m = paint.reshape(b, *[1] * (x.ndim - 2), 3, 3)

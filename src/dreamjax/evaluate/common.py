@@ -9,9 +9,12 @@ along the path, and reports the mean final gap.
 
 from __future__ import annotations
 
+import itertools
+
 import cv2
 import numpy as np
 
+from dreamjax import actions as A
 from dreamjax import draw
 from dreamjax import geometry
 
@@ -48,25 +51,27 @@ def segment_gap(p0, p1, target_xy, target_radius) -> float:
     return float(np.linalg.norm(c - (a + t * d))) - geometry.ROBOT_RADIUS - float(target_radius)
 
 
-ESCAPE_TURNS = np.linspace(-30.0, 30.0, 13)  # deg, the rotations the escape search tries
+ESCAPE_GRID = 13  # rotations per axis the escape search tries, evenly over the action bounds
 
 
 def escapable(pose, target_xy, target_radius) -> bool:
     """Whether an avoid trial from ``pose`` can pass at all with d_v forced to 20 cm:
-    some first action (d_alpha, d_omega on a 13 x 13 grid over the bounds) and then a
-    full turn either way keep the gap at least SUCCESS_GAP along both moves. Walls and
-    furniture are left out (a contact only stops the robot, which never hurts here), so
-    a start this calls hopeless may still pass; starts facing a target closer than
-    about 0.35 m are hopeless."""
-    for d_alpha in ESCAPE_TURNS:
-        for d_omega in ESCAPE_TURNS:
-            p1, _ = geometry.apply_action(pose, (d_alpha, AVOID_SPEED, d_omega))
-            if segment_gap(pose, p1, target_xy, target_radius) < SUCCESS_GAP:
-                continue
-            for turn in (-30.0, 30.0):
-                p2, _ = geometry.apply_action(p1, (turn, AVOID_SPEED, turn))
-                if segment_gap(p1, p2, target_xy, target_radius) >= SUCCESS_GAP:
-                    return True
+    some first action (d_alpha, d_omega on an ESCAPE_GRID x ESCAPE_GRID grid over the
+    bounds) and then a full turn either way keep the gap at least SUCCESS_GAP along both
+    moves. Walls and furniture are left out (a contact only stops the robot, which never
+    hurts here), so a start this calls hopeless may still pass; starts facing a target
+    closer than about 0.35 m are hopeless."""
+    turns = [np.linspace(A.LOW[i], A.HIGH[i], ESCAPE_GRID) for i in (0, 2)]
+    full = [(A.LOW[0], AVOID_SPEED, A.LOW[2]), (A.HIGH[0], AVOID_SPEED, A.HIGH[2])]
+
+    def passes(p0, action):
+        p1, _ = geometry.apply_action(p0, action)
+        return p1 if segment_gap(p0, p1, target_xy, target_radius) >= SUCCESS_GAP else None
+
+    for d_alpha, d_omega in itertools.product(*turns):
+        p1 = passes(pose, (d_alpha, AVOID_SPEED, d_omega))
+        if p1 is not None and any(passes(p1, a) is not None for a in full):
+            return True
     return False
 
 

@@ -104,7 +104,7 @@ def evaluate(model, mparams, policy, pparams, rec: data.Recording, task: str, tr
             r = dead_reckon(task, rec.poses[f], a[j], m[j], rec.target_xy[f], radii[rec.target_id[f]])
             if task == "approach":
                 r["dream_goal"] = bool(fired[j])
-            else:
+            elif task == "avoid":
                 r["escapable"] = common.escapable(rec.poses[f], rec.target_xy[f], radii[rec.target_id[f]])
             records.append({"trial": c + j, "frame": int(f), "episode": int(rec.frame_episode[f]),
                             "target_id": int(rec.target_id[f]), **r})
