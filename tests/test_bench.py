@@ -87,3 +87,16 @@ def test_bench_train_recipe_times_the_recipes_own_steps(monkeypatch):
         assert r[f"{form}_step_s"] > 0
     n = r["steps_per_epoch"]
     assert np.isclose(r["schedule_s_transition_from_cache"], n * (r["joint_step_s"] + r["transition_from_cache_step_s"]))
+
+
+@pytest.mark.parametrize("algo", ["reinforce", "cmaes"])
+def test_bench_sweep_times_every_form_against_one_member_alone(algo):
+    tiny = ModelConfig(image_size=32, state_channels=8, encoder_channels=(4, 8, 8), decoder_channels=(8, 8, 4, 3),
+                       transition_channels=(32, 32, 16))
+    r = bench.bench_sweep(points=2, seeds=2, updates=1, algo=algo, model_cfg=tiny,
+                          overrides=["rl.batch=4", "rl.horizon=3", "hidden=4", "cmaes.population=4",
+                                     "cmaes.trajectories=4", "cmaes.horizon=3"])
+    for form in ("points_vmap", "points_map", "seeds_map", "seeds_vmap"):
+        assert r[f"{form}_member_updates_per_s"] > 0
+        assert r[f"{form}_speedup"] == r[f"{form}_member_updates_per_s"] / r["alone_member_updates_per_s"]
+    assert (r["batch"], r["horizon"]) == (4, 3)

@@ -28,3 +28,13 @@ def test_round_trip_through_dict():
 def test_bad_overrides_name_the_field(item, message):
     with pytest.raises(ValueError, match=message):
         C.apply_overrides(DreamConfig(), [item])
+
+
+def test_get_reads_dotted_fields_and_names_unknown_ones():
+    from dreamjax.learn.common import LearnConfig
+
+    cfg = C.apply_overrides(LearnConfig(), ["rl.lr=0.003", "turn=0.5"])
+    assert C.get(cfg, "rl.lr") == 0.003 and C.get(cfg, "turn") == 0.5
+    for bad in ("rl.nope", "nope", "turn.sub"):
+        with pytest.raises(ValueError, match=f"unknown config field '{bad}'"):
+            C.get(cfg, bad)

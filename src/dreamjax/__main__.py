@@ -127,48 +127,75 @@ def cmd_dream(args):
 
 
 def _seeds(text: str) -> list:
-    """'0,1,2' -> [0, 1, 2], with an error that names --seeds."""
+    """'0,1,2' -> [0, 1, 2] and '0:4' -> [0, 1, 2, 3, 4] (both ends included), with an
+    error that names --seeds."""
     try:
+        if ":" in text:
+            first, last = (int(t) for t in text.split(":"))
+            if last < first:
+                raise ValueError
+            return list(range(first, last + 1))
         return [int(t) for t in text.split(",")]
     except ValueError:
-        raise ValueError(f"--seeds takes comma-separated integers, e.g. 0,1,2; got {text!r}") from None
+        raise ValueError(f"--seeds takes comma-separated integers or a range first:last, e.g. 0,1,2 or 0:4; "
+                         f"got {text!r}") from None
+
+
+def _sweeps(items) -> dict:
+    """``["rl.lr=0.003,0.01", "turn=0,0.5"]`` -> ``{"rl.lr": [0.003, 0.01], "turn": [0.0, 0.5]}``,
+    with an error that names --sweep."""
+    out = {}
+    for item in items or ():
+        name, _, text = item.partition("=")
+        try:
+            out[name.strip()] = [float(v) for v in text.split(",")]
+        except ValueError:
+            raise ValueError(f"--sweep takes field=v1,v2,... with numbers, e.g. rl.lr=0.003,0.01; got {item!r}") \
+                from None
+        if not name.strip() or name.strip() in list(out)[:-1]:
+            raise ValueError(f"--sweep {item!r}: name each field once")
+    return out
 
 
 def cmd_learn(args):
-    import numpy as np
-
     from dreamjax import config as C
     from dreamjax import recipes, runs
     from dreamjax.learn import common, run
 
     seeds = _seeds(args.seeds) if args.seeds else None
+    values = _sweeps(args.sweep)
     saved = next((os.path.join(args.out, f) for f in ("config.json", run.SWEEP_FILE)
                   if os.path.exists(os.path.join(args.out, f))), None)
     if args.resume and saved:
-        if args.overrides or args.model or args.algo or args.task or args.starts or args.seeds or args.recipe:
+        if (args.overrides or args.model or args.algo or args.task or args.starts or args.seeds or args.recipe
+                or args.sweep):
             raise ValueError("--resume continues a run with its own config: give only --out")
         record = runs.read_json(saved)
         cfg, seeds = C.from_dict(common.LearnConfig, record["config"]), record.get("seeds")
+        values = record.get("values", {})
     else:
         given = {k: v for k, v in dict(model=args.model, algo=args.algo, task=args.task, starts=args.starts).items()
                  if v is not None}
         name = args.recipe or (args.model and runs.recipe_of(args.model))
         cfg = recipes.learn_config(name, args.overrides, **given)
-    if seeds is None:
-        runs = [(args.out, run.learn(args.out, cfg, resume=args.resume, progress=not args.quiet))]
+    if seeds is None and not values:
+        finished = [(args.out, run.learn(args.out, cfg, resume=args.resume, progress=not args.quiet))]
     else:
-        lasts = run.sweep(args.out, cfg, seeds, resume=args.resume, progress=not args.quiet)
-        runs = [(run.seed_folder(args.out, s), last) for s, last in zip(seeds, lasts)]
-    for out, last in runs:
+        seeds = seeds or [cfg.seed]
+        lasts = run.sweep(args.out, cfg, seeds, resume=args.resume, progress=not args.quiet, values=values)
+        finished = [(folder, last) for (folder, _), last in zip(run.members(args.out, cfg, seeds, values), lasts)]
+    for out, last in finished:
         if last:
             print(f"{out}: {cfg.algo} ({cfg.task}, {cfg.starts} starts) after {last['update']} updates: mean dreamed "
                   f"return {last['return']:.2f}" + (f", goal rate {last['goal_rate']:.2f}" if "goal_rate" in last
                                                      else ""))
         else:
             print(f"{out}: {cfg.algo} needs no learning; its config is saved for evaluate")
-    if len(runs) > 1 and runs[0][1]:
-        r = np.array([last["return"] for _, last in runs])
-        print(f"{args.out}: mean dreamed return over {len(runs)} seeds {r.mean():.2f} +- {r.std():.2f}")
+    if len(finished) > 1 and finished[0][1]:
+        for point in runs.read_json(os.path.join(args.out, run.SUMMARY_FILE))["points"]:
+            r = point["return"]
+            print(f"{os.path.join(args.out, point['folder'])}: mean dreamed return over {len(seeds)} seeds "
+                  f"{r['mean']:.2f} +- {r['std']:.2f} (" + ", ".join(f"{x:.2f}" for x in r["members"]) + ")")
 
 
 def cmd_evaluate(args):
@@ -246,6 +273,16 @@ def cmd_bench(args):
         if "cmaes_generation_s" in r:
             p, t, h = r["cmaes_shape"]
             print(f"  one CMA-ES generation ({p} x {t} x {h}): {r['cmaes_generation_s']:.1f} s")
+    if args.what == "sweep":
+        r = bench.bench_sweep(points=args.points, seeds=args.seeds, updates=args.steps or 5, algo=args.algo)
+        print(f"{r['algo']} sweep on the paper's model, {r['updates']} updates of {r['batch']} dreams x "
+              f"{r['horizon']} steps per chunk, member-updates/s (x one member alone):")
+        print(f"  one member alone: {r['alone_member_updates_per_s']:.2f}")
+        for form, text in (("points_vmap", f"{r['points']} grid points vmapped (learn --sweep)"),
+                           ("points_map", f"{r['points']} grid points one after another (lax.map)"),
+                           ("seeds_map", f"{r['seeds']} seeds one after another (learn --seeds)"),
+                           ("seeds_vmap", f"{r['seeds']} seeds vmapped")):
+            print(f"  {text}: {r[form + '_member_updates_per_s']:.2f} ({r[form + '_speedup']:.2f}x)")
     if args.json:
         data.write_json(args.json, r)
 
@@ -376,8 +413,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", choices=["approach", "avoid"])
     p.add_argument("--starts", choices=["random", "real", "combined"], help="dream start states (default combined)")
     p.add_argument("--out", required=True, help="policy run folder, e.g. runs/conv-ac")
-    p.add_argument("--seeds", help="comma-separated seeds learned in one compiled program, one after another, into "
-                   "OUT/seed_N (one policy run folder each), e.g. 0,1,2")
+    p.add_argument("--seeds", help="seeds learned in one compiled program, one after another, into OUT/seed_N "
+                   "(one policy run folder each), e.g. 0,1,2 or 0:4")
+    p.add_argument("--sweep", action="append", metavar="FIELD=V1,V2,...",
+                   help="values of a numeric learner field (rl.lr, rl.gamma, rl.lam, init_std, cmaes.std_init and the "
+                   "reward weights) learned vmapped in the same compiled program, into OUT/FIELD=V/seed_N; several "
+                   "--sweep make a grid; with --seeds, for every seed")
     _run_arguments(p, "rl.iterations=2000 rl.lr=0.01 cmaes.population=128 seed=1")
     _recipe_argument(p, "default: the model's; --algo, --task, --starts and --set apply on top")
     p.set_defaults(func=cmd_learn)
@@ -439,10 +480,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks (ratios measured side by side in one run)",
                        description="Benchmarks; each compares forms measured in the same process.")
-    p.add_argument("what", choices=["train-model", "train-recipe", "rollout"])
+    p.add_argument("what", choices=["train-model", "train-recipe", "rollout", "sweep"])
+    p.add_argument("--points", type=int, default=4, help="sweep: grid points (learning rates) of one seed")
+    p.add_argument("--seeds", type=int, default=2, help="sweep: seeds")
+    p.add_argument("--algo", default="actor-critic", choices=["reinforce", "actor-critic", "cmaes"],
+                   help="sweep: the learner")
     p.add_argument("--recipe", help="train-recipe: the recipe whose steps to time (approach)")
     p.add_argument("--batch", type=int, help="train-model: 64; rollout: 256 trajectories")
-    p.add_argument("--steps", type=int, help="train-model: timed steps (5); rollout: horizon (30)")
+    p.add_argument("--steps", type=int, help="train-model: timed steps (5); rollout: horizon (30); sweep: updates "
+                   "per chunk (5)")
     p.add_argument("--big-batch", type=int, default=4096, help="rollout: the second, large batch")
     p.add_argument("--no-cmaes", action="store_true", help="rollout: skip timing a CMA-ES generation")
     p.add_argument("--variant", default="conv")

@@ -23,6 +23,12 @@ roofline the step reaches, and the schedule's time at that roofline (its floor h
 so numbers from machines of different speeds can be compared. The same step is also
 timed in a fresh process with glibc's malloc defaults (``DREAMJAX_MALLOC=system``,
 see ``memory.py``), against this process's settings.
+
+``sweep``: member-updates per second of a learner sweep's compiled chunk
+(``learn.run.compiled_chunk``) on the paper's model: V grid points of one seed
+vmapped (what ``learn --sweep`` runs) against the same points one after another in
+the program (``lax.map``) and against one member alone, V times; and S seeds one
+after another (what ``--seeds`` runs) against vmapped seeds.
 """
 
 from __future__ import annotations
@@ -228,4 +234,40 @@ def bench_rollout(batch: int = 256, steps: int = 30, big_batch: int = 4096, cmae
         update = jax.jit(learner.update)
         out["cmaes_generation_s"] = _best_time(lambda st: update(make_key(6), st, s0)[1]["return"], state, repeats=1)
         out["cmaes_shape"] = [lc.cmaes.population, lc.cmaes.trajectories, lc.cmaes.horizon]
+    return out
+
+
+def bench_sweep(points: int = 4, seeds: int = 2, updates: int = 5, algo: str = "actor-critic",
+                model_cfg: ModelConfig = ModelConfig(), overrides=()) -> dict:
+    """Member-updates per second of a sweep's chunk of ``updates`` updates in each form
+    (the module's docstring) on a model of ``model_cfg`` (the paper's) with random
+    parameters, over ``points`` learning rates (CMA-ES: initial sigmas) and ``seeds``
+    seeds; the best of three timed calls after a compile. ``overrides`` ("a.b=v")
+    apply to the learner's config."""
+    import jax.numpy as jnp
+
+    from dreamjax import config as C
+    from dreamjax.learn import run
+    from dreamjax.learn.common import LearnConfig
+
+    cfg = C.apply_overrides(LearnConfig(algo=algo, starts="random"), overrides)
+    model = DreamingModel(model_cfg)
+    learner = run.MAKERS[algo](model, model.init(make_key(0)), cfg)
+    bank = jnp.zeros((1, *model.cfg.state_shape()))
+    idx = jnp.arange(updates)
+    grid = {"rl.lr" if algo != "cmaes" else "cmaes.std_init": jnp.geomspace(0.001, 0.03, points).astype(np.float32)}
+    forms = {"alone": ({}, 1, "vmap", "map"), "points_vmap": (grid, 1, "vmap", "map"),
+             "points_map": (grid, 1, "map", "map"), "seeds_map": ({}, seeds, "vmap", "map"),
+             "seeds_vmap": ({}, seeds, "vmap", "vmap")}
+    out = {"algo": algo, "points": points, "seeds": seeds, "updates": updates, "batch": cfg.batch,
+           "horizon": cfg.rl.horizon if algo != "cmaes" else cfg.cmaes.horizon}
+    for form, (hyper, n_seeds, point_form, seed_form) in forms.items():
+        keys = jnp.stack([make_key(s) for s in range(n_seeds)])
+        state = run.initial_state(learner, keys, hyper)
+        chunk = run.compiled_chunk(learner, cfg, hyper, point_form, seed_form)
+        members = n_seeds * (points if hyper else 1)
+        out[f"{form}_member_updates_per_s"] = members * updates / _best_time(
+            lambda st: chunk(st, keys, idx, bank)[1]["return"], state)
+    for form in ("points_vmap", "points_map", "seeds_map", "seeds_vmap"):
+        out[f"{form}_speedup"] = out[f"{form}_member_updates_per_s"] / out["alone_member_updates_per_s"]
     return out

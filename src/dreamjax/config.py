@@ -56,6 +56,15 @@ def replace(cfg, path: str, value, _prefix: str = ""):
     return dataclasses.replace(cfg, **{head: _coerce(value, hints[head], _prefix + path)})
 
 
+def get(cfg, path: str):
+    """The value of the dotted field ``path`` of ``cfg``, e.g. ``get(cfg, "rl.lr")``."""
+    for head in path.split("."):
+        if not dataclasses.is_dataclass(cfg) or head not in {f.name for f in dataclasses.fields(cfg)}:
+            raise ValueError(f"unknown config field '{path}'")
+        cfg = getattr(cfg, head)
+    return cfg
+
+
 def apply_overrides(cfg, overrides):
     """Apply ``["a.b=v", ...]`` overrides in order."""
     for item in overrides or ():

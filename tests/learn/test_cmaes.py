@@ -15,7 +15,7 @@ def toy(form, dims=5, generations=40):
     """Maximise the return -|x - 3|^2; the mean starts at 0."""
     cfg = CMAESConfig(population=16, std_init=0.5, form=form)
     template = {"x": jnp.zeros(dims)}
-    score = lambda members, key, batch: -jnp.sum((members["x"] - 3.0) ** 2, axis=1)
+    score = lambda members, key, batch, hyper: -jnp.sum((members["x"] - 3.0) ** 2, axis=1)
     learner = cmaes.es_learner(score, template, cfg, lambda k: {"x": jnp.zeros(dims)})
     state = learner.init(make_key(0))
     update = jax.jit(learner.update)

@@ -85,6 +85,59 @@ def test_a_seed_sweep_gives_each_seed_its_own_runs_numbers(tiny_run, tmp_path, a
     assert not all(np.array_equal(x, y) for x, y in zip(a, b))
 
 
+@pytest.mark.parametrize("algo, values", [("actor-critic", {"rl.lr": [0.001, 0.03], "turn": [0.0, 0.5]}),
+                                           ("cmaes", {"cmaes.std_init": [0.02, 0.2]})])
+def test_a_numeric_sweep_runs_its_grid_in_one_program_with_each_members_numbers(tiny_run, tmp_path, monkeypatch,
+                                                                                algo, values):
+    """Seeds x grid points in one compiled program (the learner's update is traced
+    once for all of them and both chunks): each member folder holds, up to float32
+    round-off, the policy and metrics of its config learned alone, and the values
+    change the numbers."""
+    c = cfg(tiny_run, algo, "cmaes.form=sep")
+    traced = []
+    real_make = run.MAKERS[algo]
+
+    def make(*args, **kw):
+        learner = real_make(*args, **kw)
+        return learner._replace(update=lambda *a: traced.append(1) or learner.update(*a))
+
+    monkeypatch.setitem(run.MAKERS, algo, make)
+    out = str(tmp_path / "grid")
+    lasts = run.sweep(out, c, [0, 3], progress=False, values=values)
+    assert len(traced) == 1
+    folders = [f for f, _ in run.members(out, c, [0, 3], values)]
+    assert len(folders) == len(lasts) == 2 * len(run.grid(values))
+    name = run.point_name(run.grid(values)[-1])
+    assert folders[-1] == os.path.join(out, name, "seed_3") and all(os.path.isdir(f) for f in folders)
+    monkeypatch.setitem(run.MAKERS, algo, real_make)
+    for (folder, member), last in list(zip(run.members(out, c, [0, 3], values), lasts))[-3:]:
+        alone = str(tmp_path / ("alone_" + os.path.basename(os.path.dirname(folder)) + f"_{member.seed}"))
+        assert run.learn(alone, member, progress=False) == pytest.approx(last, rel=1e-4, abs=1e-5)
+        assert C.from_dict(LearnConfig, json.load(open(os.path.join(folder, "config.json")))["config"]) == member
+        for a, b in zip(jax.tree_util.tree_leaves(actor(folder)), jax.tree_util.tree_leaves(actor(alone))):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    first, other = (jax.tree_util.tree_leaves(actor(folders[i])) for i in (0, 2))  # seed 0 at two grid points
+    assert not all(np.allclose(x, y) for x, y in zip(first, other))
+    summary = json.load(open(os.path.join(out, run.SUMMARY_FILE)))
+    point = summary["points"][-1]
+    assert point["folder"] == name and point["return"]["members"] == [lasts[-2]["return"], lasts[-1]["return"]]
+    assert point["return"]["mean"] == pytest.approx(np.mean(point["return"]["members"]))
+
+
+@pytest.mark.parametrize("algo, values, message", [
+    ("actor-critic", {"hidden": [4, 8]}, "separate jobs"),
+    ("cmaes", {"rl.lr": [0.01, 0.1]}, "cmaes does not read it"),
+    ("reinforce", {"rl.lam": [0.5, 1.0]}, "reinforce does not read it"),
+    ("actor-critic", {"rl.lr": [0.01, 0.01]}, "distinct finite values"),
+    ("actor-critic", {"rl.lam": [0.5, 2.0]}, r"rl.lam=2: rl.lam must be in \[0, 1\]"),
+    ("actor-critic", {"turn": [0.5, -1.0]}, "turn must be >= 0"),
+])
+def test_a_sweep_refuses_fields_and_values_one_program_cannot_run(tiny_run, tmp_path, algo, values, message):
+    with pytest.raises(run.LearnError, match=message):
+        run.sweep(str(tmp_path / "bad"), cfg(tiny_run, algo), [0], progress=False, values=values)
+    assert not os.path.exists(tmp_path / "bad")
+
+
 def test_a_sweep_resumes_where_one_seed_got_a_chunk_ahead(tiny_run, tmp_path, monkeypatch):
     """Interrupted after seed 0 saved update 4 but before seed 1 did: the resumed
     sweep restarts both from update 2 and ends as an uninterrupted sweep."""
@@ -129,6 +182,25 @@ def test_cli_seed_sweep_learns_resumes_and_names_its_runs(tiny_run, tmp_path, ca
     assert "is a seed sweep; give one of its runs" in capsys.readouterr().err
     assert main(args[:-len(SMALL) - 1] + ["--seeds", "1,x"]) == 2
     assert "--seeds takes comma-separated integers" in capsys.readouterr().err
+    assert main(args[:-len(SMALL) - 1] + ["--seeds", "3:1"]) == 2
+    assert "or a range first:last" in capsys.readouterr().err
+
+
+def test_cli_grid_sweep_names_every_member_and_resumes(tiny_run, tmp_path, capsys):
+    out = str(tmp_path / "grid")
+    args = ["learn", "--model", tiny_run, "--algo", "reinforce", "--out", out, "--seeds", "0:1",
+            "--sweep", "rl.lr=0.001,0.01", "--sweep", "turn=0.5", "--set", *SMALL]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    for lr in ("0.001", "0.01"):
+        assert f"{os.path.join(out, f'rl.lr={lr},turn=0.5')}: mean dreamed return over 2 seeds" in printed
+        for s in (0, 1):
+            c = json.load(open(os.path.join(out, f"rl.lr={lr},turn=0.5", f"seed_{s}", "config.json")))["config"]
+            assert (c["seed"], c["rl"]["lr"], c["turn"]) == (s, float(lr), 0.5)
+    assert json.load(open(os.path.join(out, run.SWEEP_FILE)))["values"] == {"rl.lr": [0.001, 0.01], "turn": [0.5]}
+    assert main(["learn", "--out", out, "--resume"]) == 0  # finished: resumes with its own seeds and values
+    assert main(args[:-len(SMALL) - 1] + ["--sweep", "rl.lr=x"]) == 2
+    assert "--sweep takes field=v1,v2" in capsys.readouterr().err
     with pytest.raises(run.LearnError, match="distinct seeds"):
         run.sweep(str(tmp_path / "dup"), cfg(tiny_run, "cmaes"), [1, 1], progress=False)
     assert not os.path.exists(tmp_path / "dup")
@@ -137,9 +209,12 @@ def test_cli_seed_sweep_learns_resumes_and_names_its_runs(tiny_run, tmp_path, ca
 def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tiny_run, tmp_path):
     out = str(tmp_path / "nan")
     with pytest.raises(run.LearnError, match="non-finite"):
-        c = cfg(tiny_run, "reinforce")
-        run.learn(out, dataclasses.replace(c, rl=dataclasses.replace(c.rl, lr=float("nan"))), progress=False)
+        c = cfg(tiny_run, "reinforce")  # 1e39 overflows float32: the first update makes the parameters inf
+        run.learn(out, dataclasses.replace(c, rl=dataclasses.replace(c.rl, lr=1e39)), progress=False)
     assert not os.path.exists(os.path.join(out, "checkpoints"))
+    for bad in ("rl.lr=NaN", "rl.lr=0", "rl.gamma=1.5", "cmaes.std_init=-1"):
+        with pytest.raises(ValueError, match=bad.split("=")[0]):
+            cfg(tiny_run, "reinforce", bad)
 
 
 def test_cli_learn_then_evaluate_constant_and_mpc(tiny_run, eval_recording, tmp_path, capsys):

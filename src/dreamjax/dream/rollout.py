@@ -88,6 +88,13 @@ def check_task(task: str) -> str:
     return task
 
 
+def active(weight) -> bool:
+    """Whether a reward term is on: a Python number is on unless 0; an array (a
+    member's value in a sweep, ``learn.common.NUMERIC``) is always on, and a weight of
+    0 in it then adds nothing."""
+    return not isinstance(weight, (int, float)) or weight != 0
+
+
 def reward(task: str, hit, action):
     """Per-step reward (B,) from the goal hit (B,) bool and the action (B, 3)."""
     if task == "approach":
@@ -169,20 +176,21 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
     collision where P puts the target within d m (:func:`margin_hit`); ``shaping`` w
     adds w [H(s_t+1) - H(s_t)] to every step's reward (approach only); ``turn`` w
     subtracts w :func:`turn_cost` of every step's action; ``noise`` sigma (*state)
-    adds sigma eps to every predicted state (the module's docstring).
+    adds sigma eps to every predicted state (the module's docstring). The weights may
+    be arrays (:func:`active`).
     """
     check_task(task)
-    if shaping and task != "approach":
+    if active(shaping) and task != "approach":
         raise ValueError(f"shaping > 0 is for the approach task, got task {task!r}")
-    if (aim or reach) and (task != "approach" or not model.cfg.target_view):
+    if (active(aim) or active(reach)) and (task != "approach" or not model.cfg.target_view):
         raise ValueError("aim > 0 and reach > 0 need the approach task and a model whose target head tells whether "
                          "the target is in view (train.target_view_weight > 0)")
-    if margin and (task != "avoid" or not model.cfg.target_view):
+    if active(margin) and (task != "avoid" or not model.cfg.target_view):
         raise ValueError("margin > 0 needs the avoid task and a model whose target head tells whether the target "
                          "is in view (train.target_view_weight > 0)")
-    if reach:
+    if active(reach):
         goal_prob = lambda s, g: agreed_goal(model, params, s, g, reach)
-    elif margin:
+    elif active(margin):
         goal_prob = lambda s, g: margin_hit(model, params, s, g, margin)
     else:
         goal_prob = lambda s, g: g
@@ -212,11 +220,11 @@ def rollout(model: DreamingModel, params, policy, policy_params, key, s0, horizo
         hit = g > GOAL_THRESHOLD
         m = alive.astype(jnp.float32)
         r = reward(task, hit, a) - penalty * u_t
-        if aim:
+        if active(aim):
             r = r - aim * aim_cost(model, params, s_next)
-        if shaping:
+        if active(shaping):
             r = r + shaping * (h_next - h)
-        if turn:
+        if active(turn):
             r = r - turn * turn_cost(a)
         r = r * m
         alive_next = alive & ~hit if terminate else alive

@@ -17,8 +17,6 @@ trading the critic's bias for the sampled returns' variance.
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 
@@ -49,5 +47,5 @@ def loss(params, d, gamma: float, lam: float = 0.0, bootstrap: bool = True):
 
 
 def make(model, mparams, cfg: LearnConfig, noise=None) -> Learner:
-    step_loss = functools.partial(loss, lam=cfg.rl.lam, bootstrap=cfg.rl.bootstrap)
+    step_loss = lambda params, d, v: loss(params, d, v["rl.gamma"], v["rl.lam"], cfg.rl.bootstrap)
     return gradient_learner(model, mparams, cfg, step_loss, critic=True, noise=noise)

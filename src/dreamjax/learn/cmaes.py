@@ -16,7 +16,7 @@ from evosax.algorithms import CMA_ES, Sep_CMA_ES
 
 from dreamjax.dream import rollout as R
 from dreamjax.learn import policy as P
-from dreamjax.learn.common import LearnConfig, Learner
+from dreamjax.learn.common import LearnConfig, Learner, rewards, settings
 from dreamjax.rng import make_key
 
 
@@ -35,18 +35,28 @@ def strategy(c, solution):
 
 def es_learner(score, template, c, init_mean) -> Learner:
     """A CMA-ES learner over pytrees shaped like ``template``: ``score(members, key,
-    batch) -> returns (P,)`` for a population with a leading axis P; ``init_mean(key)``
-    gives the first mean."""
-    es, params = strategy(c, template)
+    batch, hyper) -> returns (P,)`` for a population with a leading axis P (``hyper``
+    the update's, passed on); ``init_mean(key)`` gives the first mean; a ``hyper``
+    with ``cmaes.std_init`` replaces ``c.std_init``."""
+    es, default = strategy(c, template)
 
-    def init(key):
+    def es_params(hyper):
+        if hyper and "cmaes.std_init" in hyper:
+            return default.replace(std_init=jnp.asarray(hyper["cmaes.std_init"], jnp.float32))
+        return default
+
+    def init(key, hyper=None):
         k1, k2 = jax.random.split(key)
-        return es.init(k2, init_mean(k1), params)
+        state = es.init(k2, init_mean(k1), es_params(hyper))
+        # evosax leaves two fields weakly typed, which update's output is not: without
+        # this a compiled chunk of updates would compile again for its second call
+        return jax.tree_util.tree_map(lambda x: jnp.asarray(x, x.dtype), state)
 
-    def update(key, state, batch):
+    def update(key, state, batch, hyper=None):
+        params = es_params(hyper)
         k1, k2, k3 = jax.random.split(key, 3)
         members, state = es.ask(k1, state, params)
-        returns = score(members, k2, batch)
+        returns = score(members, k2, batch, hyper)
         state, _ = es.tell(k3, members, fitness(returns), state, params)
         return state, {"return": returns.mean(), "best_return": returns.max(),
                        "mean_std": jnp.mean(state.std)}
@@ -60,9 +70,10 @@ def make(model, mparams, cfg: LearnConfig, noise=None) -> Learner:
     first = P.init_actor(make_key(0), shape, cfg.hidden)  # the template's shapes and the fixed log_std
     actor = lambda net: {"net": net, "log_std": first["log_std"]}
 
-    def score(nets, key, s0):
+    def score(nets, key, s0, hyper):
+        terms = rewards(settings(cfg, hyper))
         one = lambda net: R.rollout(model, mparams, P.deterministic, actor(net), key, s0, c.horizon,
-                                    cfg.task, noise=noise, **cfg.rewards).returns.mean()
+                                    cfg.task, noise=noise, **terms).returns.mean()
         return jax.vmap(one)(nets)
 
     base = es_learner(score, first["net"], c, lambda k: P.init_actor(k, shape, cfg.hidden, cfg.init_action)["net"])

@@ -1,10 +1,12 @@
 """Configs, the learner protocol, and the skeleton the policy-gradient learners share.
 
 Every learner is a :class:`Learner` built for one dreaming model and one config:
-``init(key) -> state`` and ``update(key, state, s0) -> (state, metrics)``, where the
-batch ``s0`` (B, *state) holds the dream's start states, and ``policy(state)`` gives the
-actor parameters to evaluate or export. ``update`` is pure, so the shell scans it in
-chunks (DESIGN.md conventions 3-5).
+``init(key[, hyper]) -> state`` and ``update(key, state, s0[, hyper]) -> (state,
+metrics)``, where the batch ``s0`` (B, *state) holds the dream's start states, and
+``policy(state)`` gives the actor parameters to evaluate or export. ``update`` is
+pure, so the shell scans it in chunks (DESIGN.md conventions 3-5). ``hyper`` maps
+fields of :data:`NUMERIC` to arrays that replace the config's values: a sweep vmaps
+the learner over them in one compiled program (``learn.run.sweep``).
 """
 
 from __future__ import annotations
@@ -14,14 +16,24 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
+from dreamjax import config as C
 from dreamjax import needs
 from dreamjax.dream import rollout as R
 from dreamjax.needs import Need, Term
 from dreamjax.learn import policy as P
 
 ALGOS = ("reinforce", "actor-critic", "cmaes", "mpc", "constant")
+GRADIENT = ("reinforce", "actor-critic")
+DREAMERS = (*GRADIENT, "cmaes")
+REWARD_FIELDS = ("penalty", "aim", "reach", "shaping", "turn", "margin")
+
+# The learner fields that change no shape, and the learners that read each: a sweep
+# over them runs its members vmapped in one compiled program.
+NUMERIC = {"rl.lr": GRADIENT, "rl.gamma": GRADIENT, "rl.lam": ("actor-critic",), "init_std": GRADIENT,
+           "cmaes.std_init": ("cmaes",), **{name: DREAMERS for name in REWARD_FIELDS}}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,6 +185,11 @@ class LearnConfig:
         check_reward_needs(self)
         if not 0.0 <= self.rl.lam <= 1.0:
             raise ValueError(f"rl.lam must be in [0, 1], got {self.rl.lam}")
+        if not 0.0 < self.rl.gamma <= 1.0:
+            raise ValueError(f"rl.gamma must be in (0, 1], got {self.rl.gamma}")
+        for name, v in (("rl.lr", self.rl.lr), ("cmaes.std_init", self.cmaes.std_init)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite value > 0, got {v}")
         if self.init_action:
             P.check_init_action(self.init_action)
         P.check_init_std(self.init_std)
@@ -188,12 +205,6 @@ class LearnConfig:
                         ("hidden", self.hidden)):
             if v < 1:
                 raise ValueError(f"{name} must be >= 1, got {v}")
-
-    @property
-    def rewards(self) -> dict:
-        """The reward terms beyond the paper's, as ``dream.rollout``'s keywords."""
-        return {"penalty": self.penalty, "aim": self.aim, "reach": self.reach, "shaping": self.shaping,
-                "turn": self.turn, "margin": self.margin}
 
     @property
     def stop_reach(self) -> float:
@@ -215,9 +226,23 @@ class LearnConfig:
 
 
 class Learner(NamedTuple):
-    init: Callable  # key -> state
-    update: Callable  # (key, state, s0 (B, *state)) -> (state, metrics)
+    init: Callable  # (key, hyper=None) -> state
+    update: Callable  # (key, state, s0 (B, *state), hyper=None) -> (state, metrics)
     policy: Callable  # state -> actor params
+
+
+def settings(cfg: LearnConfig, hyper=None) -> dict:
+    """The value of every :data:`NUMERIC` field for one learner: ``hyper``'s (a sweep
+    member's arrays) where it names the field, else ``cfg``'s (Python numbers, so that
+    a reward term at 0 stays out of the compiled program, ``dream.rollout.active``)."""
+    hyper = hyper or {}
+    return {name: hyper[name] if name in hyper else C.get(cfg, name) for name in NUMERIC}
+
+
+def rewards(values: dict) -> dict:
+    """The reward terms beyond the paper's among :func:`settings`' values, as
+    ``dream.rollout``'s keywords."""
+    return {name: values[name] for name in REWARD_FIELDS}
 
 
 def dream_metrics(d: R.Dream) -> dict:
@@ -237,24 +262,28 @@ def returns_to_go(rewards, gamma: float):
 
 def gradient_learner(model, mparams, cfg: LearnConfig, loss_fn, critic: bool, noise=None) -> Learner:
     """A learner that dreams ``rl.batch`` trajectories with the sampling policy, then
-    takes one Adam step on ``loss_fn(params, dream, gamma) -> (loss, metrics)``;
-    ``params`` is ``{"actor"[, "critic"]}``; ``noise`` the dream's sigma (*state) or
-    None (``dream.rollout``). The dream is data: no gradient flows through the model."""
+    takes one Adam step on ``loss_fn(params, dream, values) -> (loss, metrics)``, with
+    ``values`` the learner's :func:`settings`; ``params`` is ``{"actor"[, "critic"]}``;
+    ``noise`` the dream's sigma (*state) or None (``dream.rollout``). The dream is
+    data: no gradient flows through the model."""
     rl, shape = cfg.rl, model.cfg.state_shape()
-    opt = optax.adam(rl.lr)
+    opt = optax.adam(1.0)  # Adam's direction; its step is scaled by rl.lr in update, a member's own in a sweep
 
-    def init(key):
+    def init(key, hyper=None):
         ka, kc = jax.random.split(key)
-        params = {"actor": P.init_actor(ka, shape, cfg.hidden, cfg.init_action, cfg.init_std)}
+        std = settings(cfg, hyper)["init_std"]
+        params = {"actor": P.init_actor(ka, shape, cfg.hidden, cfg.init_action, std)}
         if critic:
             params["critic"] = P.init_critic(kc, shape, cfg.hidden)
         return {"params": params, "opt_state": opt.init(params)}
 
-    def update(key, state, s0):
+    def update(key, state, s0, hyper=None):
+        values = settings(cfg, hyper)
         d = R.rollout(model, mparams, P.sample, state["params"]["actor"], key, s0, rl.horizon, cfg.task,
-                      keep_states=True, noise=noise, **cfg.rewards)
-        (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"], d, rl.gamma)
-        updates, opt_state = opt.update(grads, state["opt_state"], state["params"])
+                      keep_states=True, noise=noise, **rewards(values))
+        (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"], d, values)
+        direction, opt_state = opt.update(grads, state["opt_state"], state["params"])
+        updates = jax.tree_util.tree_map(lambda x: values["rl.lr"] * x, direction)
         params = optax.apply_updates(state["params"], updates)
         metrics = {**metrics, **dream_metrics(d), "action_std": jnp.exp(params["actor"]["log_std"]).mean()}
         return {"params": params, "opt_state": opt_state}, metrics

@@ -49,13 +49,14 @@ def init_actor(key, state_shape, hidden: int = 32, action=(), std: float = INIT_
     constant policy: the output layer's bias is atanh(to_unit(action)) and its kernel
     is scaled by ``INIT_HEAD_SCALE``, as policy heads commonly are (Andrychowicz et al.
     2021). Without it the bias is 0 and the mean action of an average state is the
-    bounds' midpoint."""
+    bounds' midpoint. ``std`` may be an array (a sweep member's, checked before)."""
     net = Net(3, hidden).init(key, jnp.zeros((1, *state_shape), jnp.float32))["params"]
     if len(action):
         last = "conv_1" if "conv_1" in net else "fc_1"
         bias = jnp.arctanh(jnp.asarray(A.to_unit(check_init_action(action)), jnp.float32))
         net = {**net, last: {"kernel": net[last]["kernel"] * INIT_HEAD_SCALE, "bias": bias}}
-    return {"net": net, "log_std": jnp.full((3,), np.log(check_init_std(std)), jnp.float32)}
+    log_std = np.log(check_init_std(std)) if isinstance(std, (int, float)) else jnp.log(std)  # an array: a sweep's
+    return {"net": net, "log_std": jnp.full((3,), log_std, jnp.float32)}
 
 
 def check_init_action(action) -> np.ndarray:

@@ -29,4 +29,5 @@ def loss(params, d, gamma: float):
 
 
 def make(model, mparams, cfg: LearnConfig, noise=None) -> Learner:
-    return gradient_learner(model, mparams, cfg, loss, critic=False, noise=noise)
+    return gradient_learner(model, mparams, cfg, lambda params, d, v: loss(params, d, v["rl.gamma"]), critic=False,
+                            noise=noise)

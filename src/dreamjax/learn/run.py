@@ -16,6 +16,7 @@ in one compiled program into one such folder per seed (``out/seed_N``).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import os
 
 import jax
@@ -32,12 +33,13 @@ from dreamjax.errors import StageError
 from dreamjax.learn import actor_critic, cmaes, mpc
 from dreamjax.learn import policy as P
 from dreamjax.learn import reinforce
-from dreamjax.learn.common import LearnConfig, check_reward_needs
+from dreamjax.learn.common import NUMERIC, LearnConfig, check_reward_needs
 from dreamjax.rng import make_key
 
 MAKERS = {"reinforce": reinforce.make, "actor-critic": actor_critic.make, "cmaes": cmaes.make}
 INIT_STREAM = 7_000_001
 SWEEP_FILE = "sweep.json"
+SUMMARY_FILE = "summary.json"
 
 
 class LearnError(StageError):
@@ -131,34 +133,114 @@ def learn(out: str, cfg: LearnConfig, resume: bool = False, progress: bool = Tru
     return _learn([out], [cfg], resume, progress)[0]
 
 
-def sweep(out: str, cfg: LearnConfig, seeds, resume: bool = False, progress: bool = True) -> list:
-    """Learn one policy per seed in one compiled program into ``out/seed_N``: each is
-    a plain policy run folder with ``cfg.seed = N`` and the numbers that a run of that
-    seed alone gives (full CMA-ES, for actors up to ``cmaes.full_max_dims``
-    parameters, up to the round-off of its eigendecomposition, which its samples
-    amplify). ``out/sweep.json`` records the seeds and the config. Returns
-    each seed's last metrics.
+def sweep(out: str, cfg: LearnConfig, seeds, resume: bool = False, progress: bool = True, values=None) -> list:
+    """Learn one policy per seed, and per point of the grid of ``values`` (NUMERIC
+    field -> list of values; several fields make a grid), in one compiled program into
+    ``out/seed_N`` (``out/<field>=<value>,.../seed_N`` with values): each is a plain
+    policy run folder with its config's seed and values and the numbers that a run of
+    that config alone gives, up to float32 round-off (full CMA-ES, for actors up to
+    ``cmaes.full_max_dims`` parameters, up to the round-off of its eigendecomposition,
+    which its samples amplify). ``out/sweep.json`` records the seeds, the values and the
+    config. Returns each member's last metrics, in the order of :func:`members`.
 
-    The seeds run one after another inside the program (``lax.map``), not vmapped
-    (DESIGN.md convention 4 asks for vmap): under vmap the ``rbg`` generator's random
-    bits come from the first member's key alone (``lax.rng_bit_generator``'s batching
-    rule), so vmapped seeds would not draw the numbers of the seeds they are named for."""
+    The grid's points are vmapped: they share the seed's key and differ only in the
+    values, arrays in the compiled program (``learn.common.settings``). The seeds run
+    one after another inside the program (``lax.map``), not vmapped (DESIGN.md
+    convention 4 asks for vmap): under vmap the ``rbg`` generator draws other numbers
+    than a key alone draws (``lax.rng_bit_generator``'s batching rule), so vmapped seeds
+    would not draw the numbers of the seeds they are named for."""
     seeds = [int(s) for s in seeds]
     if not seeds or len(set(seeds)) != len(seeds):
         raise LearnError(f"--seeds needs distinct seeds, got {seeds}")
+    values = check_values(cfg, values or {})
     loaded = load_model(cfg)
+    for point in grid(values):
+        try:
+            check_reward_needs(with_values(cfg, point), loaded[2])
+        except ValueError as e:
+            raise LearnError(f"--sweep {point_name(point)}: {e}") from None
     path = os.path.join(out, SWEEP_FILE)
-    record = {"seeds": seeds, "config": C.to_dict(dataclasses.replace(cfg, seed=seeds[0]))}
+    record = {"seeds": seeds, "config": C.to_dict(dataclasses.replace(cfg, seed=seeds[0])),
+              **({"values": values} if values else {})}
     if os.path.exists(path):
         if not resume:
-            raise LearnError(f"{out} already holds a seed sweep; pass --resume to continue it, or choose another --out")
+            raise LearnError(f"{out} already holds a sweep; pass --resume to continue it, or choose another --out")
         if runs.read_json(path) != record:
-            raise LearnError(f"{out}: --resume with other seeds or another config than its {SWEEP_FILE}")
+            raise LearnError(f"{out}: --resume with other seeds, values or config than its {SWEEP_FILE}")
     else:
         os.makedirs(out, exist_ok=True)
         data.write_json(path, record)
-    folders = [seed_folder(out, s) for s in seeds]
-    return _learn(folders, [dataclasses.replace(cfg, seed=s) for s in seeds], resume, progress, loaded)
+    folders, cfgs = zip(*members(out, cfg, seeds, values))
+    hyper = {name: jnp.asarray([point[name] for point in grid(values)], jnp.float32) for name in values}
+    lasts = _learn(list(folders), list(cfgs), resume, progress, loaded, hyper)
+    write_summary(out, seeds, values, lasts)
+    return lasts
+
+
+def check_values(cfg: LearnConfig, values: dict) -> dict:
+    """``values`` (field -> list of numbers) checked for a sweep of ``cfg``'s learner:
+    NUMERIC fields its algorithm reads, each value one that a run of it alone takes
+    (``LearnConfig``'s checks), and ``reach``/``margin`` above 0 (at 0 the term is off,
+    a program of another shape: a separate job)."""
+    out = {}
+    for name, vals in values.items():
+        if name not in NUMERIC:
+            raise LearnError(f"--sweep {name}: not a numeric learner field that one compiled program can vary "
+                             f"({', '.join(NUMERIC)}); sweep it as separate jobs (python -m experiments.sweep)")
+        if cfg.algo not in NUMERIC[name]:
+            raise LearnError(f"--sweep {name}: {cfg.algo} does not read it (it is for {', '.join(NUMERIC[name])})")
+        vals = [float(v) for v in vals]
+        if not vals or len(set(vals)) != len(vals) or not np.isfinite(vals).all():
+            raise LearnError(f"--sweep {name}: needs distinct finite values, got {vals}")
+        if name in ("reach", "margin") and min(vals) <= 0:
+            raise LearnError(f"--sweep {name}: values must be > 0 (at 0 the term is off: run it as its own job)")
+        for v in vals:
+            try:
+                with_values(cfg, {name: v})
+            except ValueError as e:
+                raise LearnError(f"--sweep {name}={v:g}: {e}") from None
+        out[name] = vals
+    return out
+
+
+def grid(values: dict) -> list:
+    """Every point (field -> value) of the grid over ``values``, the last field fastest;
+    one empty point without values."""
+    return [dict(zip(values, combo)) for combo in itertools.product(*values.values())]
+
+
+def with_values(cfg: LearnConfig, point: dict) -> LearnConfig:
+    for name, v in point.items():
+        cfg = C.replace(cfg, name, v)
+    return cfg
+
+
+def point_name(point: dict) -> str:
+    """``rl.lr=0.003,turn=0.5``: a grid point's folder name ("" without values)."""
+    return ",".join(f"{name}={v:g}" for name, v in point.items())
+
+
+def members(out: str, cfg: LearnConfig, seeds, values=None) -> list:
+    """``(folder, config)`` of every member of a sweep: for each grid point, each seed."""
+    return [(seed_folder(os.path.join(out, point_name(point)), s), dataclasses.replace(with_values(cfg, point), seed=s))
+            for point in grid(values or {}) for s in seeds]
+
+
+def write_summary(out: str, seeds, values: dict, lasts: list) -> dict:
+    """``out/summary.json`` (SUMMARY_FILE): per grid point the final dreamed return and goal rate of
+    every seed, their mean and standard deviation."""
+    rows = []
+    for i, point in enumerate(grid(values)):
+        got = lasts[i * len(seeds):(i + 1) * len(seeds)]
+        row = {"values": point, "folder": point_name(point), "seeds": list(seeds)}
+        for key in ("return", "goal_rate"):
+            if got and all(key in g for g in got):
+                x = np.array([g[key] for g in got])
+                row[key] = {"mean": float(x.mean()), "std": float(x.std()), "members": x.tolist()}
+        rows.append(row)
+    summary = {"seeds": list(seeds), "values": values, "points": rows}
+    data.write_json(os.path.join(out, SUMMARY_FILE), summary)
+    return summary
 
 
 def seed_folder(out: str, seed: int) -> str:
@@ -185,32 +267,89 @@ def _prepare(out: str, cfg: LearnConfig, mcfg, resume: bool, digest: str) -> Non
                                    "model_config": C.to_dict(mcfg)})
 
 
-def _member(tree, i: int):
-    """Seed ``i``'s slice of a tree stacked over seeds."""
-    return jax.tree_util.tree_map(lambda x: x[i], tree)
+def _member(tree, index: tuple):
+    """One member's slice of a tree stacked over (seeds, grid points)."""
+    return jax.tree_util.tree_map(lambda x: x[index], tree)
+
+
+def _indices(n_members: int, n_seeds: int) -> list:
+    """The (seed, grid point) position of each member, in :func:`members`' order
+    (grid points outer, seeds inner)."""
+    return [(k % n_seeds, k // n_seeds) for k in range(n_members)]
+
+
+def _stack(trees: list, n_seeds: int):
+    """Members' trees (in :func:`members`' order) stacked as (seeds, grid points, ...)."""
+    n_points = len(trees) // n_seeds
+    by_seed = [[trees[v * n_seeds + s] for v in range(n_points)] for s in range(n_seeds)]
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs).reshape(n_seeds, n_points, *xs[0].shape),
+                                  *[t for row in by_seed for t in row])
 
 
 def _finite(returns, policy) -> bool:
-    """Whether a seed's returns (n,) and policy parameters are all finite."""
+    """Whether a member's returns (n,) and policy parameters are all finite."""
     return bool(np.isfinite(returns).all()) and all(np.isfinite(np.asarray(x)).all()
                                                     for x in jax.tree_util.tree_leaves(policy))
 
 
-def _restore(folders, learner, state):
-    """``(updates done, stacked state, histories)`` from the seed folders' checkpoints:
+def _restore(folders, learner, state, n_seeds: int):
+    """``(updates done, stacked state, histories)`` from the member folders' checkpoints:
     all resume at the fewest updates any of them saved (an interruption between their
     writes leaves one a chunk ahead; its previous checkpoint is kept)."""
     sts = [runs.read_json(p) if os.path.exists(p := os.path.join(f, "state.json")) else {} for f in folders]
     done = min(st.get("updates", 0) if st.get("checkpoint") else 0 for st in sts)
     if done == 0:
         return 0, state, [[] for _ in folders]
-    members = []
-    for i, f in enumerate(folders):
-        like = _member(state, i)
-        members.append(runs.restore_checkpoint(runs.checkpoint_path(f, done, "update"), learner.policy(like),
-                                                like)["opt_state"])
+    restored = []
+    for f, index in zip(folders, _indices(len(folders), n_seeds)):
+        like = _member(state, index)
+        restored.append(runs.restore_checkpoint(runs.checkpoint_path(f, done, "update"), learner.policy(like),
+                                                 like)["opt_state"])
     histories = [runs.read_json(os.path.join(f, "metrics.json"))["updates"][:done] for f in folders]
-    return done, jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *members), histories
+    return done, _stack(restored, n_seeds), histories
+
+
+def over_points(fn, hyper: dict, form: str = "vmap"):
+    """``fn(*args, h)`` over a sweep's grid points, the arguments and the result stacked
+    over V: vmapped over ``hyper``'s (V,) arrays (``form="map"``: ``lax.map``, one
+    point after another, as ``bench sweep`` compares); where nothing is swept
+    (``hyper`` empty) ``fn(*args, {})`` once, in a program no vmap changes, with V = 1
+    added to its arguments and result."""
+    if not hyper:
+        first = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)
+        return lambda *args: jax.tree_util.tree_map(lambda x: x[None], fn(*first(args), {}))
+    if form == "vmap":
+        return lambda *args: jax.vmap(fn)(*args, hyper)
+    return lambda *args: jax.lax.map(lambda a: fn(*a), (*args, hyper))
+
+
+def compiled_chunk(learner, cfg: LearnConfig, hyper: dict, points: str = "vmap", seeds: str = "map"):
+    """The compiled program of one chunk of updates of every member: ``(state (S, V,
+    ...), keys (S,), idx (n,), bank) -> (state, metrics (S, V, n))``; update i of a
+    member uses fold_in(its seed's key, i); the grid points of a seed share its key.
+    ``points`` and ``seeds``: "vmap" or "map" (``lax.map``), the forms ``bench sweep``
+    compares; under "vmap" seeds draw other numbers than they draw alone
+    (:func:`sweep`)."""
+    def chunk(state, key, idx, bank, h):
+        def body(state, i):
+            k_start, k_update = jax.random.split(jax.random.fold_in(key, i))
+            s0 = R.start_states(k_start, cfg.batch, cfg.starts, bank, cfg.mix)
+            return learner.update(k_update, state, s0, h)
+
+        return jax.lax.scan(body, state, idx)
+
+    def seed_chunk(state, key, idx, bank):
+        return over_points(lambda st, h: chunk(st, key, idx, bank, h), hyper, points)(state)
+
+    if seeds == "vmap":
+        return jax.jit(lambda state, keys, idx, bank: jax.vmap(seed_chunk, (0, 0, None, None))(state, keys, idx, bank))
+    return jax.jit(lambda state, keys, idx, bank: jax.lax.map(lambda sk: seed_chunk(*sk, idx, bank), (state, keys)))
+
+
+def initial_state(learner, keys, hyper: dict):
+    """Every member's first state (S, V, ...) from its seed's key (S,) and its values."""
+    init = lambda key: over_points(lambda h: learner.init(jax.random.fold_in(key, INIT_STREAM), h), hyper)()
+    return jax.jit(lambda ks: jax.lax.map(init, ks))(keys)
 
 
 def load_model(cfg: LearnConfig):
@@ -226,12 +365,16 @@ def load_model(cfg: LearnConfig):
     return model, mparams, mcfg
 
 
-def _learn(folders: list, cfgs: list, resume: bool, progress: bool, loaded=None) -> list:
-    """Learn one policy per (folder, config); the configs differ only in their seed;
-    ``loaded`` is :func:`load_model`'s result if the caller has it. Every chunk of
-    updates runs for all seeds in one call, then each seed's checkpoint, metrics and
-    state.json are written, then old checkpoints are pruned."""
-    cfg = cfgs[0]
+def _learn(folders: list, cfgs: list, resume: bool, progress: bool, loaded=None, hyper=None) -> list:
+    """Learn one policy per (folder, config), in :func:`members`' order: the configs
+    differ only in their seed and in the NUMERIC fields of ``hyper`` (field -> (V,)
+    values, one per grid point; None or empty: seeds only); ``loaded`` is
+    :func:`load_model`'s result if the caller has it. Every chunk of updates runs for
+    all members in one call, then each member's checkpoint, metrics and state.json are
+    written, then old checkpoints are pruned."""
+    cfg, hyper = cfgs[0], hyper or {}
+    n_points = len(next(iter(hyper.values()))) if hyper else 1
+    seeds = [c.seed for c in cfgs[: len(cfgs) // n_points]]
     model, mparams, mcfg = loaded or load_model(cfg)
     learns = cfg.algo in MAKERS
     bank = jnp.asarray(real_bank(model, mparams, mcfg, cfg.model, in_view=cfg.view_starts)) \
@@ -246,42 +389,35 @@ def _learn(folders: list, cfgs: list, resume: bool, progress: bool, loaded=None)
 
     noise = dream_noise(model, mparams, mcfg, cfg.model, cfg.noise) if cfg.noise else None
     learner = MAKERS[cfg.algo](model, mparams, cfg, noise=noise)
-    keys = jnp.stack([make_key(c.seed) for c in cfgs])
-    state = jax.jit(lambda ks: jax.lax.map(lambda k: learner.init(jax.random.fold_in(k, INIT_STREAM)), ks))(keys)
+    keys = jnp.stack([make_key(s) for s in seeds])
+    state = initial_state(learner, keys, hyper)
     done, histories = 0, [[] for _ in folders]
     if resume:
-        done, state, histories = _restore(folders, learner, state)
-
-    def chunk(state, key, idx, bank):
-        """One seed's updates ``idx``: update i uses fold_in(key, i)."""
-        def body(state, i):
-            k_start, k_update = jax.random.split(jax.random.fold_in(key, i))
-            s0 = R.start_states(k_start, cfg.batch, cfg.starts, bank, cfg.mix)
-            return learner.update(k_update, state, s0)
-
-        return jax.lax.scan(body, state, idx)
-
-    run_chunk = jax.jit(lambda state, keys, idx, bank: jax.lax.map(lambda sk: chunk(*sk, idx, bank), (state, keys)))
+        done, state, histories = _restore(folders, learner, state, len(seeds))
+    run_chunk = compiled_chunk(learner, cfg, hyper)
     unit = "gen" if cfg.algo == "cmaes" else "it"
-    seeds = f" x {len(cfgs)} seeds" if len(cfgs) > 1 else ""
+    many = f" x {len(seeds)} seeds" * (len(seeds) > 1) + f" x {n_points} grid points" * (n_points > 1)
     bar = tqdm(total=cfg.updates, initial=done, disable=not progress, unit=unit, dynamic_ncols=True,
-               desc=f"{cfg.algo} {cfg.task}{seeds}")
+               desc=f"{cfg.algo} {cfg.task}{many}")
+    indices = _indices(len(cfgs), len(seeds))
     while done < cfg.updates:
         n = min(cfg.chunk, cfg.updates - done)
         new_state, m = run_chunk(state, keys, done + jnp.arange(n), bank)
         m = {k: np.asarray(v, np.float64) for k, v in m.items()}
-        members = [_member(new_state, i) for i in range(len(cfgs))]
-        bad = [c.seed for c, one, ret in zip(cfgs, members, m["return"]) if not _finite(ret, learner.policy(one))]
+        states = [_member(new_state, index) for index in indices]
+        bad = [out for out, one, index in zip(folders, states, indices)
+               if not _finite(m["return"][index], learner.policy(one))]
         if bad:
             bar.close()
-            raise LearnError(f"non-finite return or parameters in updates {done + 1}-{done + n} (seed "
-                             f"{', '.join(map(str, bad))}); stopped. The last good checkpoint (update {done}) is kept "
-                             f"in {', '.join(folders)}; try a lower learning rate")
+            raise LearnError(f"non-finite return or parameters in updates {done + 1}-{done + n} ({', '.join(bad)}); "
+                             f"stopped. The last good checkpoint (update {done}) is kept in {', '.join(folders)}; "
+                             f"try a lower learning rate")
         state = new_state
         done += n
         ckpts = []
-        for i, (out, history, one) in enumerate(zip(folders, histories, members)):
-            history += [{"update": done - n + j + 1, **{k: float(v[i, j]) for k, v in m.items()}} for j in range(n)]
+        for out, history, one, index in zip(folders, histories, states, indices):
+            history += [{"update": done - n + j + 1, **{k: float(v[index][j]) for k, v in m.items()}}
+                        for j in range(n)]
             ckpts.append(runs.save_checkpoint(out, done, learner.policy(one), one, prefix="update"))
             data.write_json(os.path.join(out, "metrics.json"), {"updates": history})
             data.write_json(os.path.join(out, "state.json"), {"updates": done,
