@@ -16,6 +16,7 @@ others have finished: their work is kept, and rerunning the same sweep continues
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from typing import NamedTuple
 
@@ -70,7 +71,14 @@ def parse_slurm(text: str) -> dict:
 
 
 def run_stage(argv) -> int:
-    """A job's body, in its own process: ``python -m dreamjax <argv>``; raises on failure."""
+    """A job's body, in its own process: ``python -m dreamjax <argv>``; raises on failure.
+    In a Slurm job of several tasks (``--slurm nodes=N,ntasks_per_node=M``) each task
+    first joins the others through ``jax.distributed.initialize()``, which reads Slurm's
+    environment: ``jax.devices()`` are then every task's devices (``dreamjax.sharding``)."""
+    if int(os.environ.get("SLURM_NTASKS", "1")) > 1:
+        import jax
+
+        jax.distributed.initialize()
     from dreamjax.__main__ import main
 
     code = main(list(argv))

@@ -12,6 +12,7 @@ SRC = os.path.join(os.path.dirname(__file__), "..", "src", "dreamjax")
 # Bottom to top; a module may import only modules of a lower rank, or of its own package.
 RANKS = {
     "errors": 0, "rng": 0, "config": 0, "needs": 0, "actions": 0, "geometry": 0, "filters": 0, "memory": 0, "draw": 0,
+    "sharding": 0,
     "data": 1, "runs": 1,
     "model": 2, "world": 2,
     "dream": 3,

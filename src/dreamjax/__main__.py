@@ -270,6 +270,9 @@ def cmd_bench(args):
         for name in ("", "_big"):
             print(f"  batch {r['batch' + name]:>5} x {r['steps']} steps: {r['transitions_per_s' + name]:,.0f} "
                   f"transitions/s = {100 * r['roofline_fraction' + name]:.0f}% of the matmul roofline")
+        if "all_devices_speedup" in r:
+            print(f"  batch {r['batch_big']:>5} split over all {r['devices']} local devices: "
+                  f"{r['transitions_per_s_big_all_devices']:,.0f} transitions/s ({r['all_devices_speedup']:.2f}x one device)")
         if "cmaes_generation_s" in r:
             p, t, h = r["cmaes_shape"]
             print(f"  one CMA-ES generation ({p} x {t} x {h}): {r['cmaes_generation_s']:.1f} s")

@@ -4,7 +4,9 @@
 goal detector, transition) at two batch sizes, the FLOP/s of a large float32 matmul
 measured in the same process, and the roofline fraction: useful FLOPs per transition
 (from the layer sizes, :func:`transition_flops`) x transitions/s / matmul FLOP/s;
-plus the time of one CMA-ES generation (population x trajectories x horizon).
+with several local devices also the large batch split over all of them
+(``sharding.split_leading``) against one; plus the time of one CMA-ES generation
+(population x trajectories x horizon; its population split over all devices).
 
 ``train-recipe``: a recipe's own training steps (its batch, windows, masks and
 heads; default the ``approach`` recipe) on random windows, side by side: the joint
@@ -49,6 +51,7 @@ from dreamjax.rng import make_key
 from dreamjax.dream import rollout as R
 from dreamjax.dream import losses, train
 from dreamjax.model.dreaming import DreamingModel, ModelConfig
+from dreamjax.sharding import split_leading
 
 
 def recipe_windows(cfg, rng) -> tuple:
@@ -226,6 +229,12 @@ def bench_rollout(batch: int = 256, steps: int = 30, big_batch: int = 4096, cmae
         out[f"batch{name}"] = b
         out[f"transitions_per_s{name}"] = tps
         out[f"roofline_fraction{name}"] = tps * out["flops_per_transition"] / out["matmul_flops_per_s"]
+    out["devices"] = len(jax.devices())
+    if out["devices"] > 1:  # the big batch split over every local device, against one device above
+        spread = jax.jit(lambda k, s0: R.rollout(model, params, P.sample, actor, k, split_leading(s0), steps).returns)
+        s0 = R.prior_states(model, make_key(2), big_batch)
+        out["transitions_per_s_big_all_devices"] = big_batch * steps / _best_time(spread, make_key(3), s0)
+        out["all_devices_speedup"] = out["transitions_per_s_big_all_devices"] / out["transitions_per_s_big"]
     if cmaes_generation:
         lc = LearnConfig(algo="cmaes")
         learner = cmaes.make(model, params, lc)

@@ -42,3 +42,14 @@ def test_launch_settings_are_checked():
     with pytest.raises(ValueError, match="key=value pairs"):
         L.parse_slurm("partition")
     assert L.parse_slurm("time=60, qos=low") == {"time": 60, "qos": "low"}
+
+
+def test_a_task_of_a_multi_task_slurm_job_joins_the_others_first(monkeypatch):
+    import jax
+
+    calls = []
+    monkeypatch.setattr(jax.distributed, "initialize", lambda: calls.append("init"))
+    monkeypatch.setenv("SLURM_NTASKS", "2")
+    assert L.run_stage(("recipes",)) == 0 and calls == ["init"]
+    monkeypatch.setenv("SLURM_NTASKS", "1")
+    assert L.run_stage(("recipes",)) == 0 and calls == ["init"]

@@ -62,6 +62,7 @@ from dreamjax import data, runs
 from dreamjax.dream import augment, losses
 from dreamjax.model import pretrained
 from dreamjax.model.dreaming import TARGET_SCALE_M, DreamingModel, ModelConfig, occupancy_images
+from dreamjax.sharding import split_leading
 from dreamjax import geometry
 
 
@@ -170,6 +171,7 @@ def make_steps(model: DreamingModel, tc: TrainConfig, optimizer) -> Steps:
         return optax.apply_updates(params, updates), opt_state
 
     def train_step(params, opt_state, key, batch, pos_weight, target, member_w=None, rel=None, frozen=False):
+        batch, rel = split_leading((batch, rel))  # the batch over all local devices
         if tc.recolour:
             batch = augment.recolour_batch(jax.random.fold_in(key, 3), batch, tc.recolour, tc.recolour_saturation)
         if tc.mirror:
@@ -186,6 +188,8 @@ def make_steps(model: DreamingModel, tc: TrainConfig, optimizer) -> Steps:
         return (*apply(params, opt_state, grads, frozen), metrics)
 
     def transition_step(params, opt_state, key, states, pos_weight, member_w=None):
+        states = split_leading(states)
+
         def loss(p):
             return losses.transition_only_loss(model, tc, {**params, "transition": p}, key, states, pos_weight,
                                                member_w)

@@ -18,6 +18,7 @@ from dreamjax.dream import rollout as R
 from dreamjax.learn import policy as P
 from dreamjax.learn.common import LearnConfig, Learner, rewards, settings
 from dreamjax.rng import make_key
+from dreamjax.sharding import split_leading
 
 
 def fitness(returns):
@@ -56,7 +57,7 @@ def es_learner(score, template, c, init_mean) -> Learner:
         params = es_params(hyper)
         k1, k2, k3 = jax.random.split(key, 3)
         members, state = es.ask(k1, state, params)
-        returns = score(members, k2, batch, hyper)
+        returns = score(split_leading(members), k2, batch, hyper)  # the population over all local devices
         state, _ = es.tell(k3, members, fitness(returns), state, params)
         return state, {"return": returns.mean(), "best_return": returns.max(),
                        "mean_std": jnp.mean(state.std)}

@@ -23,6 +23,7 @@ from dreamjax import config as C
 from dreamjax import needs
 from dreamjax.dream import rollout as R
 from dreamjax.needs import Need, Term
+from dreamjax.sharding import split_leading
 from dreamjax.learn import policy as P
 
 ALGOS = ("reinforce", "actor-critic", "cmaes", "mpc", "constant")
@@ -279,6 +280,7 @@ def gradient_learner(model, mparams, cfg: LearnConfig, loss_fn, critic: bool, no
 
     def update(key, state, s0, hyper=None):
         values = settings(cfg, hyper)
+        s0 = split_leading(s0)  # the B dreams over all local devices
         d = R.rollout(model, mparams, P.sample, state["params"]["actor"], key, s0, rl.horizon, cfg.task,
                       keep_states=True, noise=noise, **rewards(values))
         (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state["params"], d, values)
