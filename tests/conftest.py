@@ -144,3 +144,23 @@ def tiny_head_run(tiny_recording, tmp_path_factory):
                          "train.target_view_weight=5")
     train.train(run, cfg, progress=False)
     return run
+
+
+def scalar_events(folder: str) -> list:
+    """``(tag, step, value)`` of every scalar in the TensorBoard event files of ``folder``
+    (TFRecord frames: length, its CRC, an Event protobuf, its CRC), purged steps left out
+    as TensorBoard leaves them out."""
+    from tensorboardX.proto import event_pb2
+
+    out = []
+    for name in sorted(os.listdir(folder)):
+        raw = open(os.path.join(folder, name), "rb").read()
+        at = 0
+        while at < len(raw):
+            n = int.from_bytes(raw[at:at + 8], "little")
+            event = event_pb2.Event.FromString(raw[at + 12:at + 12 + n])
+            at += 12 + n + 4
+            if event.HasField("session_log") and event.session_log.status == event.session_log.START:
+                out = [e for e in out if e[1] < event.step]  # a resumed run's purge_step
+            out += [(v.tag, event.step, v.simple_value) for v in event.summary.value]
+    return out

@@ -5,7 +5,10 @@ A run folder holds ``config.json`` (the recipe and every resolved field),
 ``metrics.json``, ``state.json`` (the last good checkpoint) and
 ``checkpoints/<prefix>_NNNN/{params,opt_state}``; every JSON file is written
 atomically (``data.write_json``) and a checkpoint is named in state.json only once it
-is complete, so an interrupted run resumes from its last good checkpoint.
+is complete, so an interrupted run resumes from its last good checkpoint. The same
+metrics also stream to ``metrics.jsonl`` (one JSON object per epoch or update, for
+``tail -f`` and plotting tools) and, where ``tensorboardX`` is installed, to
+TensorBoard event files in ``tensorboard/`` (:class:`MetricLog`).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import hashlib
 import json
 import os
 import shutil
+import time
 
 import jax
 import numpy as np
@@ -37,6 +41,71 @@ def recipe_of(folder: str) -> str | None:
     if not os.path.exists(path):
         return None
     return read_json(path).get("config", {}).get("recipe") or "paper"
+
+
+METRIC_LINES = "metrics.jsonl"
+TENSORBOARD = "tensorboard"
+
+
+class MetricLog:
+    """A run's metric stream: ``metrics.jsonl`` and, with tensorboardX, an event file.
+
+    ``MetricLog(run, history, step_key)`` starts it where a (resumed) run stands: the
+    lines are rewritten to ``history`` (entries past a resumed run's checkpoint are
+    dropped; TensorBoard drops them on reading the ``SessionLog.START`` written at the
+    first new step, as ``SummaryWriter(purge_step=...)`` does); :meth:`append` adds
+    entries, each a flat or nested dict of numbers with its step under ``step_key``;
+    nested names become tags like ``train/loss``. Events are written and flushed as
+    they come (tensorboardX's ``EventsWriter``, not its writer thread, which may still
+    hold them when a run is interrupted), one file per start."""
+
+    def __init__(self, run: str, history: list, step_key: str):
+        self.path, self.step_key = os.path.join(run, METRIC_LINES), step_key
+        tmp = self.path + ".tmp"
+        with open(tmp, "w") as f:
+            f.writelines(json.dumps(e) + "\n" for e in history)
+        os.replace(tmp, self.path)
+        try:
+            from tensorboardX.event_file_writer import EventsWriter
+            from tensorboardX.proto.event_pb2 import Event, SessionLog
+        except ImportError:
+            self.events = None
+            return
+        self.Event = Event
+        os.makedirs(os.path.join(run, TENSORBOARD), exist_ok=True)
+        # a suffix of its own: a run started again within the same second would share the file name
+        self.events = EventsWriter(os.path.join(run, TENSORBOARD, "events"), f".{time.time_ns()}")
+        if history:
+            self.events.write_event(Event(step=history[-1][step_key] + 1, wall_time=time.time(),
+                                          session_log=SessionLog(status=SessionLog.START)))
+            self.events.flush()
+
+    def append(self, entries: list) -> None:
+        with open(self.path, "a") as f:
+            f.writelines(json.dumps(e) + "\n" for e in entries)
+        if self.events is None:
+            return
+        from tensorboardX.summary import scalar
+
+        for e in entries:
+            for tag, value in _scalars(e):
+                if tag != self.step_key:
+                    self.events.write_event(self.Event(step=e[self.step_key], wall_time=time.time(),
+                                                       summary=scalar(tag, value)))
+        self.events.flush()
+
+    def close(self) -> None:
+        if self.events is not None:
+            self.events.close()
+
+
+def _scalars(entry: dict, prefix: str = ""):
+    """``(tag, number)`` of every number in a nested dict (booleans left out)."""
+    for k, v in entry.items():
+        if isinstance(v, dict):
+            yield from _scalars(v, f"{prefix}{k}/")
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            yield f"{prefix}{k}", v
 
 
 def tree_shapes(tree) -> dict:

@@ -15,6 +15,7 @@ from dreamjax.dream import augment, losses, train
 from dreamjax.model.dreaming import DreamingModel, ModelConfig
 from dreamjax.rng import make_key
 
+from tests.conftest import scalar_events
 from tests.conftest import tiny_train_cfg as tiny_cfg
 
 
@@ -58,6 +59,11 @@ def test_resume_equals_an_uninterrupted_run(trained, tiny_recording, tmp_path, i
     with pytest.raises(train.TrainingError, match="already holds a run; pass --resume"):
         train.train(run, tiny_cfg(tiny_recording, "train.epochs=2"), progress=False)
     train.train(run, tiny_cfg(tiny_recording, "train.epochs=2"), resume=True, progress=False)
+    epochs = json.load(open(os.path.join(run, "metrics.json")))["epochs"]
+    assert [json.loads(x) for x in open(os.path.join(run, "metrics.jsonl"))] == epochs  # streamed, once per epoch
+    events = {(tag, step): v for tag, step, v in scalar_events(os.path.join(run, "tensorboard"))}
+    assert events[("val/loss", 2)] == pytest.approx(epochs[1]["val"]["loss"], rel=1e-6)
+    assert sorted(step for tag, step in events if tag == "train/loss") == [1, 2]
     a, b = final_params(trained), final_params(run)
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
         assert np.array_equal(np.asarray(x), np.asarray(y))

@@ -11,7 +11,7 @@ from dreamjax.__main__ import main
 from dreamjax.learn import run
 from dreamjax.learn.common import LearnConfig
 
-from tests.conftest import fire_in_view, shift_goal_logit, shift_view_logit
+from tests.conftest import fire_in_view, scalar_events, shift_goal_logit, shift_view_logit
 
 SMALL = ["rl.iterations=4", "rl.chunk=2", "rl.batch=8", "rl.horizon=5", "hidden=4",
          "cmaes.population=4", "cmaes.generations=2", "cmaes.trajectories=4", "cmaes.horizon=4"]
@@ -167,6 +167,12 @@ def test_a_sweep_resumes_where_one_seed_got_a_chunk_ahead(tiny_run, tmp_path, mo
             np.testing.assert_array_equal(a, b)
         assert json.load(open(os.path.join(parts_s, "metrics.json"))) == json.load(
             open(os.path.join(whole_s, "metrics.json")))
+        lines = [json.loads(x) for x in open(os.path.join(parts_s, "metrics.jsonl"))]
+        assert lines == json.load(open(os.path.join(parts_s, "metrics.json")))["updates"]  # seed 0's extra chunk dropped
+        events = scalar_events(os.path.join(parts_s, "tensorboard"))
+        assert sorted(step for tag, step, _ in events if tag == "return") == [1, 2, 3, 4]
+        last = {(tag, step): v for tag, step, v in events}
+        assert last[("return", 4)] == pytest.approx(lines[-1]["return"], rel=1e-6)
 
 
 def test_cli_seed_sweep_learns_resumes_and_names_its_runs(tiny_run, tmp_path, capsys):

@@ -411,6 +411,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
             "val_episodes": val_rec.episodes.tolist()})
 
     total = cfg.train.epochs + cfg.train.transition_epochs
+    log = runs.MetricLog(run, history, "epoch")
     cached = None  # from the first transition-only epoch on: the frozen encoder's posterior of every training frame
     for epoch in range(start, total):
         t0, ms, n_pairs = time.perf_counter(), [], 0
@@ -454,6 +455,7 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
         history.append(entry)
         ckpt = runs.save_checkpoint(run, epoch + 1, params, opt_state)
         data.write_json(os.path.join(run, "metrics.json"), {"epochs": history})
+        log.append([entry])
         data.write_json(state_path, {"epoch": epoch + 1, "checkpoint": os.path.relpath(ckpt, run)})
         runs.prune_checkpoints(run, keep=os.path.basename(ckpt))
         if progress:
@@ -461,4 +463,5 @@ def train(run: str, cfg: DreamConfig, resume: bool = False, progress: bool = Tru
             tqdm.write(f"epoch {epoch + 1}: train loss {entry['train']['loss']:.4g}"
                        + (f", val loss {v:.4g}" if v is not None else "")
                        + f", {entry['pairs_per_s']:.0f} pairs/s")
+    log.close()
     return history[-1] if history else {}

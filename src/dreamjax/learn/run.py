@@ -400,6 +400,7 @@ def _learn(folders: list, cfgs: list, resume: bool, progress: bool, loaded=None,
     bar = tqdm(total=cfg.updates, initial=done, disable=not progress, unit=unit, dynamic_ncols=True,
                desc=f"{cfg.algo} {cfg.task}{many}")
     indices = _indices(len(cfgs), len(seeds))
+    logs = [runs.MetricLog(out, history, "update") for out, history in zip(folders, histories)]
     while done < cfg.updates:
         n = min(cfg.chunk, cfg.updates - done)
         new_state, m = run_chunk(state, keys, done + jnp.arange(n), bank)
@@ -415,20 +416,22 @@ def _learn(folders: list, cfgs: list, resume: bool, progress: bool, loaded=None,
         state = new_state
         done += n
         ckpts = []
-        for out, history, one, index in zip(folders, histories, states, indices):
-            history += [{"update": done - n + j + 1, **{k: float(v[index][j]) for k, v in m.items()}}
-                        for j in range(n)]
+        for out, history, one, index, log in zip(folders, histories, states, indices, logs):
+            new = [{"update": done - n + j + 1, **{k: float(v[index][j]) for k, v in m.items()}} for j in range(n)]
+            history += new
             ckpts.append(runs.save_checkpoint(out, done, learner.policy(one), one, prefix="update"))
             data.write_json(os.path.join(out, "metrics.json"), {"updates": history})
             data.write_json(os.path.join(out, "state.json"), {"updates": done,
                                                               "checkpoint": os.path.relpath(ckpts[-1], out)})
+            log.append(new)
         for out, ckpt in zip(folders, ckpts):
             runs.prune_checkpoints(out, keep=os.path.basename(ckpt), prefix="update")
         bar.update(n)
         bar.set_postfix({k: f"{np.mean([h[-1][k] for h in histories]):.3g}" for k in ("return", "goal_rate")
                          if k in histories[0][-1]}, refresh=False)
     bar.close()
-    for out, c, history in zip(folders, cfgs, histories):
+    for out, c, history, log in zip(folders, cfgs, histories, logs):
+        log.close()
         draw_curve(out, history, c)
     return [history[-1] if history else {} for history in histories]
 
