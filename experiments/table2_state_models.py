@@ -1,14 +1,18 @@
 """Paper Table II: normalised L1 distances D1, D2 of the state models.
 
     python -m experiments.table2_state_models [--data data/office5k] [--runs runs/table2] [--epochs 20]
-        [--variants conv,tsd] [--seeds 0,1,2] [--eval-data data/office_eval]
+        [--variants conv,tsd] [--seeds 0:4] [--eval-data data/office_eval] [--quick]
 
 Records the 5,000-action recording if it is missing, trains each variant and seed in
 its own process (structural choices are separate processes; run folders
 ``<runs>/<variant>_seed<N>``), evaluates it on the held-out episodes and prints the
 table, with the mean and the spread over seeds when there are several, and beside it
 how much of the change of view the decoded dream draws at its longest horizon
-("followed" of evaluate-model's dreamed views); everything lands in ``--runs`` (``table2.json``, updated per variant).
+("followed" of evaluate-model's dreamed views), and whether the paper's D2 orderings
+hold (conv below linear below Standard-Reward, TSD at most conv); the runs land in
+``--runs`` (``table2.json``, updated per variant), the table in
+``results/table2_state_models.md`` and ``.json``. ``--quick`` trains every variant
+for one epoch on a tiny recording (into ``--runs`` and its ``results/``).
 ``--eval-data`` also scores every model on all episodes of a second recording, the
 same pairs for every seed. With several seeds, each variant's D2 is also compared
 with conv's at the same seed, whose model saw the same split: the
@@ -25,9 +29,13 @@ import os
 
 import numpy as np
 
-from experiments.shell import run
+from dreamjax import config as C
+from experiments import common
+from experiments import results as res
+from experiments.common import run
 
 VARIANTS = ("standard_reward", "e2c", "linear", "conv", "tsd")
+NAME = "table2_state_models"
 PAPER = {"standard_reward": (0.97, 0.729), "e2c": (0.95, 0.82), "linear": (0.82, 0.558), "conv": (0.71, 0.448),
          "tsd": (0.68, 0.412), "imagenet": (0.98, 0.741)}
 
@@ -35,53 +43,79 @@ PAPER = {"standard_reward": (0.97, 0.729), "e2c": (0.95, 0.82), "linear": (0.82,
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", default="data/office5k")
-    p.add_argument("--runs", default="runs/table2")
-    p.add_argument("--epochs", type=int, default=20)
+    p.add_argument("--runs", help="model folders (default: runs/table2; --quick: runs/table2-quick)")
+    p.add_argument("--epochs", type=int, help="training epochs (default 20; --quick 1)")
     p.add_argument("--variants", default=",".join(VARIANTS))
-    p.add_argument("--seeds", default="0", help="comma-separated training seeds")
+    p.add_argument("--seeds", default="0", help="training seeds, e.g. 0,1,2 or 0:4")
     p.add_argument("--eval-data", default="", help="also score every model on all episodes of this recording")
     p.add_argument("--set", dest="overrides", nargs="*", default=[])
+    p.add_argument("--quick", action="store_true", help="a tiny recording and models: checks the pipeline")
+    p.add_argument("--results", help="where the .md and .json go (default: results/; --quick: <runs>/results)")
     args = p.parse_args(argv)
+    args.runs = args.runs or ("runs/table2-quick" if args.quick else "runs/table2")
+    if args.quick:
+        args.data = os.path.join(args.runs, "rec")
+        common.collect_if_missing(args.data, *common.QUICK_COLLECT, "--seed", "1")
+        args.overrides = [*common.QUICK_MODEL, *args.overrides]
+    args.epochs = args.epochs or (1 if args.quick else 20)
     if args.eval_data and os.path.realpath(args.eval_data) == os.path.realpath(args.data):
         p.error(f"--eval-data {args.eval_data} is the training recording; its episodes were trained on")
-    seeds = [int(x) for x in args.seeds.split(",")]
-    if not os.path.exists(os.path.join(args.data, "manifest.json")):
-        run("collect", "--recipe", "paper", "--out", args.data, "--episodes", "50", "--steps", "100", "--seed", "1")
+    seeds = C.seeds(args.seeds)
+    common.collect_if_missing(args.data, "--recipe", "paper", "--episodes", "50", "--steps", "100", "--seed", "1")
     rows = {}
     for v in args.variants.split(","):
         rows[v] = [train_and_evaluate(args, v, seed) for seed in seeds]
     other = eval_name(args.eval_data)
-    print(f"\n{'model':<16} {'D1':>13} {'D2':>13} {'recon':>7} {'goal P':>7} {'goal R':>7} {'followed':>13}"
-          + (f" {'D2 ' + other:>15}" if other else "") + "   paper D1, D2"
-          + f"   ({len(seeds)} seed{'s' * (len(seeds) > 1)}: mean +- std)")
+    header = ["model", "D1", "D2", "recon", "goal P", "goal R", "followed", *([f"D2 {other}"] if other else []),
+              "paper D1, D2"]
+    lines = []
     for v, ms in rows.items():
-        def col(key, width=13):
-            return f"{spread([m[key] for m in ms]):>{width}}"
-        print(f"{v:<16} {col('D1')} {col('D2')} {col('recon_mse', 7)} {col('goal_precision', 7)} "
-              f"{col('goal_recall', 7)} {col('followed')}"
-              + (f" {spread([m['eval_data']['D2'] for m in ms]):>15}" if other else "")
-              + f"   {PAPER[v][0]:.2f}, {PAPER[v][1]:.3f}")
+        col = lambda key: res.spread([m[key] for m in ms], digits=3)
+        lines.append([v, col("D1"), col("D2"), col("recon_mse"), col("goal_precision"), col("goal_recall"),
+                      col("followed"), *([res.spread([m["eval_data"]["D2"] for m in ms], digits=3)] if other else []),
+                      f"{PAPER[v][0]:.2f}, {PAPER[v][1]:.3f}"])
+    notes = []
     if len(seeds) > 1 and "conv" in rows and len(rows) > 1:
-        print("\nD2 minus conv's D2 at the same seed (mean +- std; seeds where it is above zero):")
         for v in (v for v in rows if v != "conv"):
-            print(f"{v:<16} held-out {paired(rows[v], rows['conv'], lambda m: m['D2'])}"
-                  + (f"   {other} {paired(rows[v], rows['conv'], lambda m: m['eval_data']['D2'])}" if other else ""))
+            notes.append(f"{v}: D2 minus conv's D2 at the same seed (mean +- std; seeds where it is above zero): "
+                         f"held-out {paired(rows[v], rows['conv'], lambda m: m['D2'])}"
+                         + (f"; {other} {paired(rows[v], rows['conv'], lambda m: m['eval_data']['D2'])}" if other
+                            else ""))
     path = os.path.join(args.runs, "table2.json")
     table = json.load(open(path)) if os.path.exists(path) else {}
     table.update(rows)  # variants not run this time keep their rows
     with open(path, "w") as fh:
         json.dump(table, fh, indent=2)
+    result = res.Result(NAME, "Table II: normalised L1 distances D1, D2 of the state models",
+                        common.command(NAME, argv), "paper", seeds,
+                        res.markdown_table(header, lines) + f"\n\nLower is better; mean +- std over training seeds "
+                        f"(each seed in brackets), {args.epochs} epoch{'s' * (args.epochs != 1)} on `{args.data}`, scored on its held-out "
+                        f"episodes" + (f" and on all of `{args.eval_data}`" if other else "") + ".",
+                        {"data": args.data, "epochs": args.epochs, "rows": rows, "paper": PAPER},
+                        orderings(rows), notes, quick=args.quick)
+    md, _ = res.write(result, args.results or (os.path.join(args.runs, "results") if args.quick else "results"))
+    print(open(md).read())
+    return result
+
+
+def orderings(rows: dict) -> list:
+    """The paper's D2 orderings among the variants run: conv below linear below
+    Standard-Reward (lower is better), TSD at most conv's."""
+    d2 = {v: float(np.mean([m["D2"] for m in ms])) for v, ms in rows.items()}
+    out = []
+    for better, worse in (("conv", "linear"), ("linear", "standard_reward")):
+        if better in d2 and worse in d2:
+            out.append(res.Ordering(f"D2 of {better} below {worse}'s", d2[better] < d2[worse],
+                                    f"{d2[better]:.3f} vs {d2[worse]:.3f}"))
+    if "tsd" in d2 and "conv" in d2:
+        out.append(res.Ordering("D2 of TSD at most conv's", d2["tsd"] <= d2["conv"],
+                                f"{d2['tsd']:.3f} vs {d2['conv']:.3f}"))
+    return out
 
 
 def eval_name(path: str) -> str:
-    """The --eval-data recording's name: its column header and ``eval_<name>.json``."""
-    return os.path.basename(os.path.normpath(path))
-
-
-def spread(values) -> str:
-    """'mean +- std' of the values that are not None ('n/a' if none are; no spread for one)."""
-    x = np.array([np.nan if v is None else v for v in values], float)
-    return "n/a" if np.isnan(x).all() else f"{np.nanmean(x):.3f}" + (f" +- {np.nanstd(x):.3f}" if len(x) > 1 else "")
+    """The --eval-data recording's name: its column header and ``eval_<name>.json`` ("" for none)."""
+    return os.path.basename(os.path.normpath(path)) if path else ""
 
 
 def paired(rows, conv_rows, d2) -> str:

@@ -1,13 +1,19 @@
-"""Paper Table III: offline approach success of policies learned in the dream.
+"""Paper Table III: offline approach success of policies learned in the dream, by learner and start states.
 
     python -m experiments.table3_dream_learning --model runs/conv [--eval-data data/office_eval]
-        [--algos constant,mpc,reinforce,actor-critic,cmaes] [--starts combined] [--trials 500]
-        [--set rl.iterations=2000 cmaes.trajectories=256 ...]
+        [--algos constant,mpc,reinforce,actor-critic,cmaes] [--starts random,real,combined] [--seeds 0:4]
+        [--recipe R] [--set rl.iterations=2000 cmaes.trajectories=256 ...] [--trials 500] [--quick]
 
 Records the evaluation recording if it is missing (100 episodes starting anywhere in
-the room, seed 2), learns one policy per algorithm in its own process (each resumes
-if interrupted), evaluates it offline on that recording and prints the table; the
-results land in ``<model>-policies/table3.json``.
+the room, seed 2), learns every algorithm from every kind of start state for all
+seeds in one ``learn --seeds`` job (each resumes if interrupted), evaluates each
+seed's policy offline on that recording (the trials' seed is the learn seed) and
+writes the table beside the paper's numbers (conv model) with the mean, standard
+deviation and every seed, and whether combined starts are at least as good as real
+and random ones, to ``results/table3_dream_learning.md`` and ``.json``. ``constant``
+and ``mpc`` learn nothing and run once. ``--quick`` records a tiny recording, trains a
+tiny model and runs tiny learners in a minute or two, into ``--runs`` and its
+``results/``.
 """
 
 from __future__ import annotations
@@ -16,50 +22,119 @@ import argparse
 import json
 import os
 
-from experiments.shell import run
+import numpy as np
+
+from experiments import common
+from experiments import results as res
+from experiments.common import run
 
 ALGOS = ("constant", "mpc", "reinforce", "actor-critic", "cmaes")
+STARTS = ("random", "real", "combined")
+LEARNERS = ("reinforce", "actor-critic", "cmaes")
 PAPER_CONV = {"constant": {"combined": 0.22}, "mpc": {"real": 0.28},
               "reinforce": {"random": 0.54, "real": 0.50, "combined": 0.55},
               "actor-critic": {"random": 0.55, "real": 0.52, "combined": 0.61},
               "cmaes": {"random": 0.57, "real": 0.54, "combined": 0.62}}
+NAME = "table3_dream_learning"
+
+
+def quick_inputs(args) -> None:
+    """``--quick``: a tiny recording, evaluation recording and model under ``--runs``."""
+    rec, args.eval_data, args.model = (os.path.join(args.runs, n) for n in ("rec", "eval", "model"))
+    common.collect_if_missing(rec, *common.QUICK_COLLECT, "--seed", "1")
+    common.collect_if_missing(args.eval_data, *common.QUICK_EVAL_COLLECT, "--seed", "2")
+    if not os.path.exists(os.path.join(args.model, "state.json")):
+        run("train-model", "--recipe", "paper", "--data", rec, "--out", args.model, "--quiet", "--set",
+            *common.QUICK_MODEL)
+    args.overrides = [*common.QUICK_LEARN, *args.overrides]
+    args.trials = args.trials or common.QUICK_TRIALS
+
+
+def learn_and_evaluate(args, algo: str, starts: str, seeds: list) -> list:
+    """Learn ``algo`` from ``starts`` for ``seeds`` (one job; constant and mpc once) and
+    evaluate each seed offline; every seed's offline result."""
+    out = os.path.join(args.runs, f"{algo}-{starts}")
+    learns = algo in LEARNERS
+    seeds = seeds if learns else seeds[:1]
+    if os.path.exists(os.path.join(out, "sweep.json")):
+        run("learn", "--out", out, "--resume", "--quiet")
+    else:
+        run("learn", "--model", args.model, "--algo", algo, "--task", "approach", "--starts", starts, "--out", out,
+            "--seeds", common.seeds_text(seeds), "--quiet", *(["--recipe", args.recipe] if args.recipe else []),
+            *(["--set", *args.overrides] if args.overrides else []))
+    rows = []
+    for seed in seeds:
+        policy = os.path.join(out, f"seed_{seed}")
+        js = os.path.join(policy, "eval_offline_table3.json")
+        if not os.path.exists(js):
+            run("evaluate", "--policy", policy, "--mode", "offline", "--data", args.eval_data, "--seed", str(seed),
+                "--json", js, "--quiet", *(["--trials", str(args.trials)] if args.trials else []))
+        r = json.load(open(js))
+        rows.append({"seed": seed, **{k: r[k] for k in ("success_rate", "mean_distance_m", "mean_steps", "trials")}})
+    return rows
+
+
+def orderings(table: dict) -> list:
+    """Combined starts at least as good as real and as random ones, per learner (means)."""
+    out = []
+    for algo in LEARNERS:
+        got = {s: np.mean([r["success_rate"] for r in table[algo][s]]) for s in STARTS
+               if s in table.get(algo, {})}
+        if "combined" in got and len(got) > 1:
+            others = {s: v for s, v in got.items() if s != "combined"}
+            out.append(res.Ordering(f"{algo}: combined starts at least as good as "
+                                    + " and ".join(others) + " starts",
+                                    bool(got["combined"] >= max(others.values())),
+                                    ", ".join(f"{s} {100 * v:.1f}%" for s, v in got.items())))
+    return out
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default="runs/conv")
-    p.add_argument("--out", help="policy folders (default: <model>-policies)")
+    p.add_argument("--runs", help="policy folders (default: <model>-table3; --quick: runs/table3-quick)")
     p.add_argument("--eval-data", default="data/office_eval")
     p.add_argument("--algos", default=",".join(ALGOS))
-    p.add_argument("--starts", default="combined")
-    p.add_argument("--task", default="approach")
-    p.add_argument("--trials", type=int, default=500)
+    p.add_argument("--starts", default=",".join(STARTS))
+    p.add_argument("--seeds", default="0", help="learner seeds, e.g. 0:4")
+    p.add_argument("--recipe", help="named learner settings (default: the model's)")
+    p.add_argument("--trials", type=int, help="offline trials per policy (default: the recipe's, 500)")
     p.add_argument("--set", dest="overrides", nargs="*", default=[])
+    p.add_argument("--quick", action="store_true", help="a tiny recording, model and learners: checks the pipeline")
+    p.add_argument("--results", help="where the .md and .json go (default: results/; --quick: <runs>/results)")
     args = p.parse_args(argv)
-    out_root = args.out or os.path.normpath(args.model) + "-policies"
-    if not os.path.exists(os.path.join(args.eval_data, "manifest.json")):
-        run("collect", "--recipe", "paper", "--out", args.eval_data, "--episodes", "100", "--steps", "20", "--seed", "2",
-            "--near-fraction", "0")
-    rows = {}
-    for algo in args.algos.split(","):
-        out = os.path.join(out_root, f"{algo}-{args.task}-{args.starts}")
-        if os.path.exists(os.path.join(out, "state.json")):
-            run("learn", "--out", out, "--resume")
-        else:
-            run("learn", "--model", args.model, "--algo", algo, "--task", args.task, "--starts", args.starts,
-                "--out", out, "--set", *args.overrides)
-        js = os.path.join(out, f"eval_offline_{args.task}.json")
-        run("evaluate", "--policy", out, "--mode", "offline", "--trials", str(args.trials), "--data", args.eval_data,
-            "--json", js)
-        r = json.load(open(js))
-        rows[algo] = {k: r[k] for k in ("success_rate", "mean_distance_m", "mean_steps", "trials")}
-    print(f"\n{'algorithm':<14} {'success':>8} {'mean gap':>9} {'steps':>6}   paper (conv, {args.starts})")
-    for algo, r in rows.items():
-        paper = PAPER_CONV.get(algo, {}).get(args.starts)
-        print(f"{algo:<14} {100 * r['success_rate']:7.1f}% {r['mean_distance_m']:8.2f}m {r['mean_steps']:6.1f}   "
-              + (f"{100 * paper:.0f}%" if paper is not None else "-"))
-    with open(os.path.join(out_root, "table3.json"), "w") as fh:
-        json.dump({"model": args.model, "starts": args.starts, "task": args.task, "rows": rows}, fh, indent=2)
+    from dreamjax import config as C
+
+    seeds = C.seeds(args.seeds)
+    args.runs = args.runs or ("runs/table3-quick" if args.quick else os.path.normpath(args.model) + "-table3")
+    if args.quick:
+        quick_inputs(args)
+    else:
+        common.collect_if_missing(args.eval_data, "--recipe", "paper", "--episodes", "100", "--steps", "20",
+                                  "--seed", "2", "--near-fraction", "0")
+    algos, starts = args.algos.split(","), args.starts.split(",")
+    table = {algo: {s: learn_and_evaluate(args, algo, s, seeds) for s in (starts if algo in LEARNERS
+                                                                           else starts[-1:])} for algo in algos}
+    header = ["learner", *(f"{s} starts" for s in starts), "paper (conv): " + ", ".join(starts)]
+    rows = []
+    for algo, by_start in table.items():
+        cells = [res.spread([r["success_rate"] for r in by_start[s]], 100, unit="%") if s in by_start else "-"
+                 for s in starts]
+        paper = ", ".join(f"{100 * PAPER_CONV[algo][s]:.0f}%" if s in PAPER_CONV.get(algo, {}) else "-"
+                          for s in starts)
+        rows.append([algo, *cells, paper])
+    recipe = args.recipe or (json.load(open(os.path.join(args.model, "config.json")))["config"].get("recipe")
+                             or "paper")
+    result = res.Result(NAME, "Table III: offline approach success of policies learned in the dream",
+                        common.command(NAME, argv), recipe, seeds,
+                        res.markdown_table(header, rows) + f"\n\nOffline success over {table[algos[0]][starts[-1]][0]['trials']} "
+                        f"trials per policy on `{args.eval_data}` (mean +- std over learner seeds, each seed in brackets); "
+                        f"model `{args.model}`.",
+                        {"model": args.model, "eval_data": args.eval_data, "table": table, "paper_conv": PAPER_CONV},
+                        orderings(table), quick=args.quick)
+    md, _ = res.write(result, args.results or (os.path.join(args.runs, "results") if args.quick else "results"))
+    print(open(md).read())
+    return result
 
 
 if __name__ == "__main__":

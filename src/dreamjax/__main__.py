@@ -126,21 +126,6 @@ def cmd_dream(args):
     print(f"wrote {args.out}")
 
 
-def _seeds(text: str) -> list:
-    """'0,1,2' -> [0, 1, 2] and '0:4' -> [0, 1, 2, 3, 4] (both ends included), with an
-    error that names --seeds."""
-    try:
-        if ":" in text:
-            first, last = (int(t) for t in text.split(":"))
-            if last < first:
-                raise ValueError
-            return list(range(first, last + 1))
-        return [int(t) for t in text.split(",")]
-    except ValueError:
-        raise ValueError(f"--seeds takes comma-separated integers or a range first:last, e.g. 0,1,2 or 0:4; "
-                         f"got {text!r}") from None
-
-
 def _sweeps(items) -> dict:
     """``["rl.lr=0.003,0.01", "turn=0,0.5"]`` -> ``{"rl.lr": [0.003, 0.01], "turn": [0.0, 0.5]}``,
     with an error that names --sweep."""
@@ -162,7 +147,7 @@ def cmd_learn(args):
     from dreamjax import recipes, runs
     from dreamjax.learn import common, run
 
-    seeds = _seeds(args.seeds) if args.seeds else None
+    seeds = C.seeds(args.seeds) if args.seeds else None
     values = _sweeps(args.sweep)
     saved = next((os.path.join(args.out, f) for f in ("config.json", run.SWEEP_FILE)
                   if os.path.exists(os.path.join(args.out, f))), None)

@@ -75,6 +75,21 @@ def apply_overrides(cfg, overrides):
     return cfg
 
 
+def seeds(text: str) -> list:
+    """'0,1,2' -> [0, 1, 2] and '0:4' -> [0, 1, 2, 3, 4] (both ends included), with an
+    error that names --seeds."""
+    try:
+        if ":" in text:
+            first, last = (int(t) for t in text.split(":"))
+            if last < first:
+                raise ValueError
+            return list(range(first, last + 1))
+        return [int(t) for t in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--seeds takes comma-separated integers or a range first:last, e.g. 0,1,2 or 0:4; "
+                         f"got {text!r}") from None
+
+
 def to_dict(cfg) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 

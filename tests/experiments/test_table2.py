@@ -14,8 +14,8 @@ def test_table2_trains_each_seed_and_reports_the_spread(tiny_recording, eval_rec
     os.makedirs(runs)
     earlier = {"linear": [{"seed": 0, "D2": 0.5}]}  # a row from an earlier invocation
     json.dump(earlier, open(os.path.join(runs, "table2.json"), "w"))
-    argv = ["--data", tiny_recording, "--runs", runs, "--variants", "conv", "--seeds", "0,1", "--epochs", "1",
-            "--eval-data", eval_recording, "--set", *TINY_MODEL]
+    argv = ["--data", tiny_recording, "--runs", runs, "--variants", "conv", "--seeds", "0:1", "--epochs", "1",
+            "--eval-data", eval_recording, "--results", os.path.join(runs, "results"), "--set", *TINY_MODEL]
     table2_state_models.main(argv)
     table = json.load(open(os.path.join(runs, "table2.json")))
     assert table["linear"] == earlier["linear"]  # variants not run this time keep their rows
@@ -33,6 +33,19 @@ def test_table2_trains_each_seed_and_reports_the_spread(tiny_recording, eval_rec
     out = capsys.readouterr().out
     assert "+-" in out and "D2 office_eval" in out
     assert "minus conv" not in out  # no other variant to compare with conv
+    saved = json.load(open(os.path.join(runs, "results", "table2_state_models.json")))
+    assert saved["seeds"] == [0, 1] and saved["orderings"] == []  # one variant: no ordering to state
+
+
+def test_quick_table2_states_the_papers_orderings(tmp_path):
+    runs = str(tmp_path / "t2")
+    result = table2_state_models.main(["--quick", "--runs", runs, "--variants", "linear,conv"])
+    (o,) = result.orderings
+    d2 = {v: result.data["rows"][v][0]["D2"] for v in ("linear", "conv")}
+    assert o.claim == "D2 of conv below linear's" and o.met == (d2["conv"] < d2["linear"])
+    assert o.evidence == f"{d2['conv']:.3f} vs {d2['linear']:.3f}"
+    md = open(os.path.join(runs, "results", "table2_state_models.md")).read()
+    assert "| linear |" in md and "0.82, 0.558" in md and ("met: D2 of conv" in md or "**not met**: D2 of conv" in md)
 
 
 def test_table2_refuses_to_score_on_the_training_recording(tiny_recording, tmp_path):

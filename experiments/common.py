@@ -1,0 +1,40 @@
+"""What the experiment modules share: running a stage in its own process, seeds, and
+the ``--quick`` settings (a tiny recording, model and learner that check a whole
+experiment in a minute or two on a CPU, not the paper's numbers)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+# --quick: 6 episodes of 8 steps at 32x32, a model of a few thousand parameters, learners of a few updates.
+QUICK_COLLECT = ("--episodes", "6", "--steps", "8", "--image-size", "32", "--targets", "duck,mug")
+QUICK_EVAL_COLLECT = ("--episodes", "4", "--steps", "6", "--image-size", "32", "--targets", "duck,mug",
+                      "--near-fraction", "0")
+QUICK_MODEL = ("model.state_channels=8", "model.encoder_channels=[4,8,8]", "model.decoder_channels=[8,8,4,3]",
+               "model.transition_channels=[32,32,16]", "train.batch=4", "train.epochs=2", "train.val_fraction=0.34")
+QUICK_LEARN = ("rl.iterations=4", "rl.chunk=2", "rl.batch=8", "rl.horizon=5", "hidden=4", "cmaes.population=4",
+               "cmaes.generations=2", "cmaes.trajectories=4", "cmaes.horizon=4", "mpc.candidates=4", "mpc.horizon=3")
+QUICK_TRIALS = 8
+
+
+def run(*args):
+    """``python -m dreamjax <args>`` in a subprocess, echoed first; raises on failure."""
+    print("$ python -m dreamjax " + " ".join(args), flush=True)
+    subprocess.run([sys.executable, "-m", "dreamjax", *args], check=True)
+
+
+def seeds_text(values) -> str:
+    return ",".join(str(s) for s in values)
+
+
+def command(module: str, argv) -> str:
+    """The command line that ran ``module`` with ``argv`` (None: this process's)."""
+    return f"python -m experiments.{module} " + " ".join(sys.argv[1:] if argv is None else argv)
+
+
+def collect_if_missing(path: str, *args) -> None:
+    """Record ``path`` with ``collect <args>`` unless it already holds a recording."""
+    if not os.path.exists(os.path.join(path, "manifest.json")):
+        run("collect", "--out", path, *args)
