@@ -64,7 +64,7 @@ def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid_wide_with_a_mar
                                                                      recipe="avoid")
     assert recipes.collect_config("avoid") == recipes.collect_config("approach")
     given = dict(model="m", algo="actor-critic", task="avoid", starts="real")
-    fields = [f for f in APPROACH_LEARN if not f.startswith(("reach=", "init_std="))] + ["init_std=0.5", "margin=0.8",
+    fields = [f for f in APPROACH_LEARN if not f.startswith(("reach=", "init_std="))] + ["init_std=0.5", "margin=1.2",
                                                                                            "turn=0.5"]
     by_hand = C.apply_overrides(LearnConfig(**given), fields)
     assert recipes.learn_config("avoid", model="m") == dataclasses.replace(by_hand, recipe="avoid")

@@ -163,24 +163,28 @@ QUICK = Recipe(
 
 AVOID = Recipe(
     name="avoid",
-    summary="avoiding the target with the approach recipe's recording and model: +d_v per step, -100 at a collision, exploring wide, a 0.8 m margin, a turn cost",
+    summary="avoiding the target with the approach recipe's recording and model: +d_v per step, -100 at a collision, exploring wide, a 1.2 m margin, a turn cost",
     doc="""The approach recipe's recording and model (the goal detector that ends an
     approach is the collision an avoider must not reach) and its actor-critic learner
     for the avoid task (paper Section 6.3), without ``reach`` and ``stop`` (approach
-    terms), with ``init_std=0.5`` in place of 0.1, ``margin=0.8`` (a dreamed collision
-    also where the target head puts the target in view within 0.8 m) and the approach
+    terms), with ``init_std=0.5`` in place of 0.1, ``margin=1.2`` (a dreamed collision
+    also where the target head puts the target in view within 1.2 m) and the approach
     learner's turn cost ``turn=0.5``. A dream cannot charge for touching a target the
-    camera no longer sees, and nearly every failure online was one; the turn cost
-    keeps the robot from turning back towards it. Learner seeds 0-4 (docs/learning.md,
-    "Avoid"), online at seen targets never within 20 cm: 90.8% (86-97%) on the
-    approach recipe's model of recording 0 and 85.2% (77-94%) on recording 1's, against
-    83.6% and 78.5% (seeds 0-1) without the turn cost and constant forward's 48%; 2-4%
-    of the trials start where no action can pass. At forty unfamiliar objects 71.6% on
-    recording 0 against 73.8% without it. Short of the 95% aimed at.""",
+    camera no longer sees, and nearly every failure online was one: the turn cost keeps
+    the robot from turning back towards it, and the wider margin makes it turn away
+    while the target is still far enough ahead to leave the view out of reach (a target
+    that leaves the view at 30 degrees and more than about 1.2 m away is passed).
+    Learner seeds 0-4 (docs/learning.md, "Avoid"), online at seen targets never within
+    20 cm: 92.4% (88-97%) on the approach recipe's model of recording 0 and 92.0%
+    (89-94%) on recording 1's, against 90.8% and 88.2% with ``margin=0.8`` on the same
+    models and constant forward's 48%; 2-4% of the trials start where no action can
+    pass (95.3% of the others passed). At forty unfamiliar objects 77.4% and 72.6%
+    against 71.6% and 70.2%; offline on recording 1, 89.2% against 21.4%. Short of the
+    95% aimed at.""",
     collect=_APPROACH_COLLECT,
     model=_RECOLOURED_MODEL,
     learn={**{k: v for k, v in _APPROACH_LEARN.items() if k != "reach"}, "task": "avoid", "init_std": 0.5,
-           "margin": 0.8, "turn": 0.5},
+           "margin": 1.2, "turn": 0.5},
 )
 
 OBSTACLE = Recipe(

@@ -15,7 +15,7 @@ def test_quick_study_evaluates_every_policy_three_ways_against_constant_forward(
             assert (row["trials"], ev["trials"], ev["seed"]) == (trials, trials, 0)
             assert row["success_rate"] == ev["success_rate"]
     cfg = json.load(open(os.path.join(runs, "avoid-recipe", "seed_0", "config.json")))["config"]
-    assert (cfg["recipe"], cfg["task"], cfg["margin"]) == ("avoid", "avoid", 0.8)
+    assert (cfg["recipe"], cfg["task"], cfg["margin"]) == ("avoid", "avoid", 1.2)
     unseen = json.load(open(os.path.join(runs, "avoid-recipe", "seed_0", "eval_study_unseen.json")))
     assert unseen["targets"] == ["teddy"]
     assert [o.claim for o in result.orderings] == [f"avoid, {c}: the learned policy above constant forward"
