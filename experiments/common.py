@@ -4,14 +4,16 @@ experiment in a minute or two on a CPU, not the paper's numbers)."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 
 # --quick: 6 episodes of 8 steps at 32x32, a model of a few thousand parameters, learners of a few updates.
-QUICK_COLLECT = ("--episodes", "6", "--steps", "8", "--image-size", "32", "--targets", "duck,mug")
-QUICK_EVAL_COLLECT = ("--episodes", "4", "--steps", "6", "--image-size", "32", "--targets", "duck,mug",
-                      "--near-fraction", "0")
+QUICK_STEPS = 8
+QUICK_WORLD = ("--image-size", "32", "--targets", "duck,mug")
+QUICK_COLLECT = ("--episodes", "6", "--steps", str(QUICK_STEPS), *QUICK_WORLD)
+QUICK_EVAL_COLLECT = ("--episodes", "4", "--steps", "6", *QUICK_WORLD, "--near-fraction", "0", "--segmentation")
 QUICK_MODEL = ("model.state_channels=8", "model.encoder_channels=[4,8,8]", "model.decoder_channels=[8,8,4,3]",
                "model.transition_channels=[32,32,16]", "train.batch=4", "train.epochs=2", "train.val_fraction=0.34")
 QUICK_LEARN = ("rl.iterations=4", "rl.chunk=2", "rl.batch=8", "rl.horizon=5", "hidden=4", "cmaes.population=4",
@@ -32,6 +34,26 @@ def seeds_text(values) -> str:
 def command(module: str, argv) -> str:
     """The command line that ran ``module`` with ``argv`` (None: this process's)."""
     return f"python -m experiments.{module} " + " ".join(sys.argv[1:] if argv is None else argv)
+
+
+def learn(out: str, *args) -> str:
+    """``learn --out out <args>`` (a ``--seeds`` job), or ``learn --out out --resume``
+    where ``out`` already holds one: finished jobs are reused, interrupted ones resumed."""
+    if os.path.exists(os.path.join(out, "sweep.json")):
+        run("learn", "--out", out, "--resume", "--quiet")
+    else:
+        run("learn", "--out", out, "--quiet", *args)
+    return out
+
+
+def evaluated(policy: str, name: str, seed: int, *args) -> dict:
+    """``policy``'s evaluation ``<policy>/<name>.json`` (``evaluate --policy policy --seed
+    seed <args>``, run only where the file is missing)."""
+    js = os.path.join(policy, f"{name}.json")
+    if not os.path.exists(js):
+        run("evaluate", "--policy", policy, "--seed", str(seed), "--json", js, "--quiet", *args)
+    with open(js) as fh:
+        return json.load(fh)
 
 
 def collect_if_missing(path: str, *args) -> None:

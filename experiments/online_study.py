@@ -19,7 +19,6 @@ model and runs tiny learners and a few trials.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 import numpy as np
@@ -52,28 +51,20 @@ def quick_inputs(args) -> None:
 
 def evaluate(args, policy: str, seed: int, column: str) -> dict:
     """One evaluation of ``policy`` (reused where it exists): offline, or online at the seen or unseen targets."""
-    js = os.path.join(policy, f"eval_study_{column}.json")
-    if not os.path.exists(js):
-        data = ["--data", args.eval_data] if args.eval_data else []
-        mode = ["--mode", "offline", *data] if column == "offline" else \
-            ["--mode", "online", "--targets", "seen" if column == "seen" else args.unseen]
-        trials = args.trials if column == "offline" else args.online_trials
-        run("evaluate", "--policy", policy, *mode, "--seed", str(seed), "--json", js, "--quiet",
-            *(["--trials", str(trials)] if trials else []))
-    r = json.load(open(js))
+    data = ["--data", args.eval_data] if args.eval_data else []
+    mode = ["--mode", "offline", *data] if column == "offline" else \
+        ["--mode", "online", "--targets", "seen" if column == "seen" else args.unseen]
+    trials = args.trials if column == "offline" else args.online_trials
+    r = common.evaluated(policy, f"eval_study_{column}", seed, *mode, *(["--trials", str(trials)] if trials else []))
     return {"seed": seed, "success_rate": r["success_rate"], "mean_distance_m": r["mean_distance_m"],
             "trials": r["trials"]}
 
 
 def learn(args, task: str, learner: str, seeds: list) -> str:
-    out = os.path.join(args.runs, f"{task}-{learner}")
-    if os.path.exists(os.path.join(out, "sweep.json")):
-        run("learn", "--out", out, "--resume", "--quiet")
-    else:
-        algo = ["--algo", "constant", "--task", task] if learner == "constant" else []
-        run("learn", "--model", args.model, "--recipe", task, *algo, "--out", out, "--seeds", common.seeds_text(seeds),
-            "--quiet", *(["--set", *args.overrides] if args.overrides and learner != "constant" else []))
-    return out
+    algo = ["--algo", "constant", "--task", task] if learner == "constant" else []
+    return common.learn(os.path.join(args.runs, f"{task}-{learner}"), "--model", args.model, "--recipe", task, *algo,
+                        "--seeds", common.seeds_text(seeds),
+                        *(["--set", *args.overrides] if args.overrides and learner != "constant" else []))
 
 
 def cell(rows: list, task: str) -> str:

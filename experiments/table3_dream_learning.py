@@ -54,22 +54,14 @@ def learn_and_evaluate(args, algo: str, starts: str, seeds: list) -> list:
     """Learn ``algo`` from ``starts`` for ``seeds`` (one job; constant and mpc once) and
     evaluate each seed offline; every seed's offline result."""
     out = os.path.join(args.runs, f"{algo}-{starts}")
-    learns = algo in LEARNERS
-    seeds = seeds if learns else seeds[:1]
-    if os.path.exists(os.path.join(out, "sweep.json")):
-        run("learn", "--out", out, "--resume", "--quiet")
-    else:
-        run("learn", "--model", args.model, "--algo", algo, "--task", "approach", "--starts", starts, "--out", out,
-            "--seeds", common.seeds_text(seeds), "--quiet", *(["--recipe", args.recipe] if args.recipe else []),
-            *(["--set", *args.overrides] if args.overrides else []))
+    seeds = seeds if algo in LEARNERS else seeds[:1]
+    common.learn(out, "--model", args.model, "--algo", algo, "--task", "approach", "--starts", starts,
+                 "--seeds", common.seeds_text(seeds), *(["--recipe", args.recipe] if args.recipe else []),
+                 *(["--set", *args.overrides] if args.overrides else []))
     rows = []
     for seed in seeds:
-        policy = os.path.join(out, f"seed_{seed}")
-        js = os.path.join(policy, "eval_offline_table3.json")
-        if not os.path.exists(js):
-            run("evaluate", "--policy", policy, "--mode", "offline", "--data", args.eval_data, "--seed", str(seed),
-                "--json", js, "--quiet", *(["--trials", str(args.trials)] if args.trials else []))
-        r = json.load(open(js))
+        r = common.evaluated(os.path.join(out, f"seed_{seed}"), "eval_offline_table3", seed, "--mode", "offline",
+                             "--data", args.eval_data, *(["--trials", str(args.trials)] if args.trials else []))
         rows.append({"seed": seed, **{k: r[k] for k in ("success_rate", "mean_distance_m", "mean_steps", "trials")}})
     return rows
 
