@@ -60,3 +60,31 @@ def collect_if_missing(path: str, *args) -> None:
     """Record ``path`` with ``collect <args>`` unless it already holds a recording."""
     if not os.path.exists(os.path.join(path, "manifest.json")):
         run("collect", "--out", path, *args)
+
+
+def model_and_policies(runs: str, name: str, recipe: str, rec: str, collect_args, model_sets, learn_sets,
+                       eval_data: str, seeds, trials=None) -> dict:
+    """One row of a model study: record ``rec`` where missing (``collect --recipe recipe
+    <collect_args> --seed 1``), train ``runs/model_<name>`` on it with ``model_sets``, score its
+    D2 (Eq. 5) on ``eval_data``'s pairs, learn the recipe's learner with ``learn_sets``
+    for ``seeds`` in one job and evaluate each seed offline on ``eval_data``. Every
+    finished stage is reused. Returns ``{"D2", "policies": [{"seed", "success_rate",
+    "trials"}]}``."""
+    model = os.path.join(runs, f"model_{name}")
+    collect_if_missing(rec, "--recipe", recipe, *collect_args, "--seed", "1")
+    if not os.path.exists(os.path.join(model, "state.json")):
+        run("train-model", "--recipe", recipe, "--data", rec, "--out", model, "--quiet",
+            *(["--set", *model_sets] if model_sets else []))
+    scored = os.path.join(model, "eval_study.json")
+    if not os.path.exists(scored):
+        run("evaluate-model", "--model", model, "--data", eval_data, "--json", scored)
+    with open(scored) as fh:
+        d2 = json.load(fh)["D2"]
+    out = learn(os.path.join(runs, f"learn_{name}"), "--model", model, "--recipe", recipe,
+                "--seeds", seeds_text(seeds), *(["--set", *learn_sets] if learn_sets else []))
+    rows = []
+    for seed in seeds:
+        r = evaluated(os.path.join(out, f"seed_{seed}"), "eval_offline_study", seed, "--mode", "offline",
+                      "--data", eval_data, *(["--trials", str(trials)] if trials else []))
+        rows.append({"seed": seed, "success_rate": r["success_rate"], "trials": r["trials"]})
+    return {"D2": d2, "policies": rows}

@@ -17,14 +17,12 @@ tiny recording with a tiny model and learner.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 import numpy as np
 
 from experiments import common
 from experiments import results as res
-from experiments.common import run
 
 NAME = "table6_data_scale"
 PAPER_TSD = {1000: (0.57, 0.56), 2000: (0.52, 0.58), 5000: (0.49, 0.63), 10000: (0.45, 0.64), 20000: (0.41, 0.65),
@@ -32,29 +30,16 @@ PAPER_TSD = {1000: (0.57, 0.56), 2000: (0.52, 0.58), 5000: (0.49, 0.63), 10000: 
 
 
 def one_size(args, actions: int, seeds: list) -> dict:
-    """Record, train, score and learn at ``actions`` actions; D2 and every seed's offline result."""
+    """Record, train, score and learn at ``actions`` actions (``common.model_and_policies``)."""
     from dreamjax import recipes
 
     steps = common.QUICK_STEPS if args.quick else recipes.collect_config(args.recipe).steps
-    rec, model = (os.path.join(args.runs, f"{kind}_{actions}") for kind in ("rec", "model"))
     episodes = max(1, actions // steps)
-    common.collect_if_missing(rec, "--recipe", args.recipe, *(common.QUICK_WORLD if args.quick else ()),
-                              "--episodes", str(episodes), "--steps", str(steps), "--seed", "1")
-    if not os.path.exists(os.path.join(model, "state.json")):
-        run("train-model", "--recipe", args.recipe, "--data", rec, "--out", model, "--quiet",
-            *(["--set", *args.model_overrides] if args.model_overrides else []))
-    scored = os.path.join(model, "eval_table6.json")
-    if not os.path.exists(scored):
-        run("evaluate-model", "--model", model, "--data", args.eval_data, "--json", scored)
-    d2 = json.load(open(scored))["D2"]
-    out = common.learn(os.path.join(args.runs, f"learn_{actions}"), "--model", model, "--recipe", args.recipe,
-                       "--seeds", common.seeds_text(seeds), *(["--set", *args.overrides] if args.overrides else []))
-    rows = []
-    for seed in seeds:
-        r = common.evaluated(os.path.join(out, f"seed_{seed}"), "eval_offline_table6", seed, "--mode", "offline",
-                             "--data", args.eval_data, *(["--trials", str(args.trials)] if args.trials else []))
-        rows.append({"seed": seed, "success_rate": r["success_rate"], "trials": r["trials"]})
-    return {"actions": episodes * steps, "episodes": episodes, "D2": d2, "policies": rows}
+    got = common.model_and_policies(args.runs, str(actions), args.recipe, os.path.join(args.runs, f"rec_{actions}"),
+                                    [*(common.QUICK_WORLD if args.quick else ()), "--episodes", str(episodes),
+                                     "--steps", str(steps)], args.model_overrides, args.overrides, args.eval_data,
+                                    seeds, args.trials)
+    return {"actions": episodes * steps, "episodes": episodes, **got}
 
 
 def orderings(sizes: dict) -> list:

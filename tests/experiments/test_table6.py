@@ -12,7 +12,7 @@ def test_quick_table6_records_trains_and_learns_at_each_size(tmp_path):
     for n, s in sizes.items():
         manifest = json.load(open(os.path.join(runs, f"rec_{n}", "manifest.json")))
         assert manifest["episodes"] == s["episodes"]
-        assert s["D2"] == json.load(open(os.path.join(runs, f"model_{n}", "eval_table6.json")))["D2"]
+        assert s["D2"] == json.load(open(os.path.join(runs, f"model_{n}", "eval_study.json")))["D2"]
         (p,) = s["policies"]
         assert p["trials"] == 8 and p["seed"] == 0
     d2, more_data = result.orderings
