@@ -16,6 +16,8 @@ QUICK_COLLECT = ("--episodes", "6", "--steps", str(QUICK_STEPS), *QUICK_WORLD)
 QUICK_EVAL_COLLECT = ("--episodes", "4", "--steps", "6", *QUICK_WORLD, "--near-fraction", "0", "--segmentation")
 QUICK_MODEL = ("model.state_channels=8", "model.encoder_channels=[4,8,8]", "model.decoder_channels=[8,8,4,3]",
                "model.transition_channels=[32,32,16]", "train.batch=4", "train.epochs=2", "train.val_fraction=0.34")
+# the approach-like recipes' models at that size: 2-step rollouts, one transition-only epoch
+QUICK_RECIPE_MODEL = (*QUICK_MODEL, "train.rollout_steps=2", "train.transition_epochs=1")
 QUICK_LEARN = ("rl.iterations=4", "rl.chunk=2", "rl.batch=8", "rl.horizon=5", "hidden=4", "cmaes.population=4",
                "cmaes.generations=2", "cmaes.trajectories=4", "cmaes.horizon=4", "mpc.candidates=4", "mpc.horizon=3")
 QUICK_TRIALS = 8
@@ -54,6 +56,23 @@ def evaluated(policy: str, name: str, seed: int, *args) -> dict:
         run("evaluate", "--policy", policy, "--seed", str(seed), "--json", js, "--quiet", *args)
     with open(js) as fh:
         return json.load(fh)
+
+
+def quick_model(runs: str, recipe: str) -> tuple[str, str]:
+    """``--quick``'s inputs under ``runs``: a tiny recording of ``recipe``, a held-out one and
+    a tiny model of ``recipe`` trained on the first; returns (held-out recording, model)."""
+    rec, eval_data, model = (os.path.join(runs, n) for n in ("rec", "eval", "model"))
+    collect_if_missing(rec, "--recipe", recipe, *QUICK_COLLECT, "--seed", "1")
+    collect_if_missing(eval_data, *QUICK_EVAL_COLLECT, "--seed", "2")
+    if not os.path.exists(os.path.join(model, "state.json")):
+        run("train-model", "--recipe", recipe, "--data", rec, "--out", model, "--quiet", "--set",
+            *quick_model_sets(recipe))
+    return eval_data, model
+
+
+def quick_model_sets(recipe: str) -> tuple:
+    """The ``--quick`` model fields for ``recipe``: the paper's model has no rollouts to shorten."""
+    return QUICK_MODEL if recipe == "paper" else QUICK_RECIPE_MODEL
 
 
 def collect_if_missing(path: str, *args) -> None:

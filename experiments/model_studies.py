@@ -92,8 +92,7 @@ def main(argv=None):
     seeds = C.seeds(args.seeds)
     args.runs = args.runs or ("runs/model-studies-quick" if args.quick else "runs/model-studies")
     if args.quick:
-        args.model_overrides = [*common.QUICK_MODEL, "train.rollout_steps=2", "train.transition_epochs=1",
-                                *args.model_overrides]
+        args.model_overrides = [*common.QUICK_RECIPE_MODEL, *args.model_overrides]
         args.overrides = [*common.QUICK_LEARN, *args.overrides]
         args.trials = args.trials or common.QUICK_TRIALS
     tables, data, order = [], {}, []

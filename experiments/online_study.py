@@ -25,7 +25,6 @@ import numpy as np
 
 from experiments import common
 from experiments import results as res
-from experiments.common import run
 
 NAME = "online_study"
 TASKS = ("approach", "avoid")
@@ -34,17 +33,11 @@ COLUMNS = ("offline", "seen", "unseen")
 # Table V real robot (success at seen and unseen targets).
 PAPER_CONV = {"approach": {"offline": "62%", "seen": "47%", "unseen": "40%"},
               "avoid": {"offline": "1.8 m", "seen": "100%", "unseen": "20%"}}
-QUICK_APPROACH_MODEL = (*common.QUICK_MODEL, "train.rollout_steps=2", "train.transition_epochs=1")
 
 
 def quick_inputs(args) -> None:
     """``--quick``: a tiny approach-recipe recording, evaluation recording and model under ``--runs``."""
-    rec, args.eval_data, args.model = (os.path.join(args.runs, n) for n in ("rec", "eval", "model"))
-    common.collect_if_missing(rec, "--recipe", "approach", *common.QUICK_COLLECT, "--seed", "1")
-    common.collect_if_missing(args.eval_data, *common.QUICK_EVAL_COLLECT, "--seed", "2")
-    if not os.path.exists(os.path.join(args.model, "state.json")):
-        run("train-model", "--recipe", "approach", "--data", rec, "--out", args.model, "--quiet", "--set",
-            *QUICK_APPROACH_MODEL)
+    args.eval_data, args.model = common.quick_model(args.runs, "approach")
     args.overrides = [*common.QUICK_LEARN, *args.overrides]
     args.trials, args.online_trials = args.trials or common.QUICK_TRIALS, args.online_trials or 2
 

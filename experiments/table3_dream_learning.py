@@ -26,7 +26,6 @@ import numpy as np
 
 from experiments import common
 from experiments import results as res
-from experiments.common import run
 
 ALGOS = ("constant", "mpc", "reinforce", "actor-critic", "cmaes")
 STARTS = ("random", "real", "combined")
@@ -40,12 +39,7 @@ NAME = "table3_dream_learning"
 
 def quick_inputs(args) -> None:
     """``--quick``: a tiny recording, evaluation recording and model under ``--runs``."""
-    rec, args.eval_data, args.model = (os.path.join(args.runs, n) for n in ("rec", "eval", "model"))
-    common.collect_if_missing(rec, *common.QUICK_COLLECT, "--seed", "1")
-    common.collect_if_missing(args.eval_data, *common.QUICK_EVAL_COLLECT, "--seed", "2")
-    if not os.path.exists(os.path.join(args.model, "state.json")):
-        run("train-model", "--recipe", "paper", "--data", rec, "--out", args.model, "--quiet", "--set",
-            *common.QUICK_MODEL)
+    args.eval_data, args.model = common.quick_model(args.runs, "paper")
     args.overrides = [*common.QUICK_LEARN, *args.overrides]
     args.trials = args.trials or common.QUICK_TRIALS
 

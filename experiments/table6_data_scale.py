@@ -87,8 +87,7 @@ def main(argv=None):
         args.actions = "48,96" if args.actions == p.get_default("actions") else args.actions
         args.eval_data = os.path.join(args.runs, "eval")
         common.collect_if_missing(args.eval_data, *common.QUICK_EVAL_COLLECT, "--seed", "2")
-        args.model_overrides = [*common.QUICK_MODEL, "train.rollout_steps=2", "train.transition_epochs=1",
-                                *args.model_overrides]
+        args.model_overrides = [*common.QUICK_RECIPE_MODEL, *args.model_overrides]
         args.overrides = [*common.QUICK_LEARN, *args.overrides]
         args.trials = args.trials or common.QUICK_TRIALS
     else:

@@ -57,7 +57,6 @@ def main(argv=None):
     collect = common.QUICK_COLLECT if args.quick else ()
     if args.quick:
         common.collect_if_missing(eval_data, "--recipe", "obstacle", *common.QUICK_EVAL_COLLECT, "--seed", "2")
-        args.model_overrides = [*common.QUICK_MODEL, *args.model_overrides]
         args.overrides = [*common.QUICK_LEARN, *args.overrides]
         args.trials, args.online_trials = args.trials or common.QUICK_TRIALS, args.online_trials or 2
     else:
@@ -66,10 +65,9 @@ def main(argv=None):
     common.collect_if_missing(rec, "--recipe", "obstacle", *collect, "--seed", "1")  # every row's recording
     table = {}
     for row, (recipe, fields) in ROWS.items():
-        quick_model = ["train.rollout_steps=2", "train.transition_epochs=1"] if args.quick and recipe != "paper" else []
-        got = common.model_and_policies(args.runs, recipe, recipe, rec, (),
-                                        [*args.model_overrides, *quick_model, *fields], args.overrides, eval_data,
-                                        seeds, args.trials)
+        quick = common.quick_model_sets(recipe) if args.quick else ()
+        got = common.model_and_policies(args.runs, recipe, recipe, rec, (), [*quick, *args.model_overrides, *fields],
+                                        args.overrides, eval_data, seeds, args.trials)
         learned = os.path.join(args.runs, f"learn_{recipe}")
         got["online"] = [online(args, os.path.join(learned, f"seed_{s}"), s) for s in seeds]
         table[row] = got
