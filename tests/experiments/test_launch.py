@@ -1,4 +1,3 @@
-
 import pytest
 from submitit.core import submission
 from submitit.slurm.test_slurm import mocked_slurm
