@@ -137,7 +137,10 @@ APPROACH = Recipe(
     at seen targets (80-82%) against 77.2%, offline 75.8% (72.2-79.8%) against 78.0% and
     constant forward's 61.6% (docs/learning.md); on recording 1, 64.2% at the forty
     (57-71%), 84.2% at seen targets (80-87%), offline 75.7% (58.8-86.0%) against
-    63.2%.""",
+    63.2%. A second training of recording 1's model (on a machine with AVX-512, the
+    others without): 55.0% at the forty (43-63%), 74.4% at seen targets (70-81%),
+    offline 68.4% (53.4-73.8%) against 61.8%: the model's training moves the numbers
+    as much as the learner's seed.""",
     collect=_APPROACH_COLLECT,
     model=_RECOLOURED_MODEL,
     learn={**_APPROACH_LEARN, "turn": 0.5, "stop": 0.5},
