@@ -79,6 +79,9 @@ def commit() -> str:
     return head + ("+changes" if dirty else "")
 
 
+STARTED_AT = commit()  # an experiment imports this module as it starts
+
+
 def markdown_table(header: list, rows: list) -> str:
     lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
@@ -99,9 +102,10 @@ def spread(values, scale: float = 1.0, digits: int = 1, unit: str = "") -> str:
 
 
 def write(result: Result, root: str) -> tuple[str, str]:
-    """Write ``root/<name>.md`` and ``root/<name>.json``; returns their paths."""
+    """Write ``root/<name>.md`` and ``root/<name>.json``; returns their paths. The commit
+    is the checkout's when the experiment started (:data:`STARTED_AT`), not when it ended."""
     os.makedirs(root, exist_ok=True)
-    about = {"command": result.command, "recipe": result.recipe, "seeds": list(result.seeds), "commit": commit(),
+    about = {"command": result.command, "recipe": result.recipe, "seeds": list(result.seeds), "commit": STARTED_AT,
              "machine": machine(), "date": datetime.date.today().isoformat(), "quick": result.quick}
     md = [f"# {result.title}", ""]
     if result.quick:
