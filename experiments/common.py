@@ -38,6 +38,38 @@ def command(module: str, argv) -> str:
     return f"python -m experiments.{module} " + " ".join(sys.argv[1:] if argv is None else argv)
 
 
+def add_arguments(p, seeds: str = "0:4", online: bool = False, model_set: bool = False) -> None:
+    """The options every experiment shares: --seeds, --trials (and --online-trials),
+    --set (and --model-set), --quick and --results."""
+    p.add_argument("--seeds", default=seeds, help="learner seeds, e.g. 0,1,2 or 0:4")
+    p.add_argument("--trials", type=int, help="offline trials per policy (default: the recipe's, 500)")
+    if online:
+        p.add_argument("--online-trials", type=int, help="online trials per policy (default: the recipe's, 100)")
+    p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="FIELD=VALUE", help="learner fields")
+    if model_set:
+        p.add_argument("--model-set", dest="model_overrides", nargs="*", default=[], metavar="FIELD=VALUE",
+                       help="model fields")
+    p.add_argument("--quick", action="store_true", help="a tiny recording, model and learners: checks the pipeline")
+    p.add_argument("--results", help="where the results go (default: results/; --quick: <runs>/results)")
+
+
+def results_dir(args) -> str:
+    """``--results``, else ``<runs>/results`` for a --quick run (never the committed full runs'), else results/."""
+    return args.results or (os.path.join(args.runs, "results") if args.quick else "results")
+
+
+def evaluate_column(args, policy: str, seed: int, prefix: str, column: str) -> dict:
+    """``policy`` evaluated offline on ``args.eval_data`` (column "offline"), or online at
+    the seen targets ("seen") or at ``args.unseen`` ("unseen"), into
+    ``<policy>/<prefix>_<column>.json`` (:func:`evaluated`)."""
+    if column == "offline":
+        mode, trials = ["--mode", "offline", *(["--data", args.eval_data] if args.eval_data else [])], args.trials
+    else:
+        targets = "seen" if column == "seen" else args.unseen
+        mode, trials = ["--mode", "online", "--targets", targets], args.online_trials
+    return evaluated(policy, f"{prefix}_{column}", seed, *mode, *(["--trials", str(trials)] if trials else []))
+
+
 def learn(out: str, *args) -> str:
     """``learn --out out <args>`` (a ``--seeds`` job), or ``learn --out out --resume``
     where ``out`` already holds one: finished jobs are reused, interrupted ones resumed."""

@@ -37,11 +37,9 @@ LEVERS = {"recipe": (), "no-turn": ("turn=0",), "no-reach": ("reach=0",), "combi
 COLUMNS = ("offline", "seen")
 
 
-def evaluate(args, policy: str, seed: int, column: str) -> dict:
-    mode = ["--mode", "offline", *(["--data", args.eval_data] if args.eval_data else [])] if column == "offline" \
-        else ["--mode", "online", "--targets", "seen"]
-    trials = args.trials if column == "offline" else args.online_trials
-    return common.evaluated(policy, f"eval_levers_{column}", seed, *mode, *(["--trials", str(trials)] if trials else []))
+def result_of(args, policy: str, seed: int, column: str) -> dict:
+    r = common.evaluate_column(args, policy, seed, "eval_levers", column)
+    return {"seed": seed, "success_rate": r["success_rate"], "trials": r["trials"]}
 
 
 def main(argv=None):
@@ -51,12 +49,7 @@ def main(argv=None):
     p.add_argument("--levers", default=",".join(LEVERS))
     p.add_argument("--runs", help="policy folders (default: <model>-levers; --quick: runs/levers-quick)")
     p.add_argument("--eval-data", help="offline trials' recording (default: the model's held-out episodes)")
-    p.add_argument("--seeds", default="0:4")
-    p.add_argument("--trials", type=int, help="offline trials (default: the recipe's, 500)")
-    p.add_argument("--online-trials", type=int, help="online trials (default: the recipe's, 100)")
-    p.add_argument("--set", dest="overrides", nargs="*", default=[], help="learner fields under every lever")
-    p.add_argument("--quick", action="store_true", help="a tiny recording, model and learners: checks the pipeline")
-    p.add_argument("--results", help="where the .md and .json go (default: results/; --quick: <runs>/results)")
+    common.add_arguments(p, online=True)
     args = p.parse_args(argv)
     from dreamjax import config as C
 
@@ -75,8 +68,7 @@ def main(argv=None):
         sets = [*args.overrides, *LEVERS[lever]]
         out = common.learn(os.path.join(args.runs, lever), "--model", args.model, "--recipe", args.recipe,
                            "--seeds", common.seeds_text(seeds), *(["--set", *sets] if sets else []))
-        table[lever] = {c: [{"seed": s, **{k: evaluate(args, os.path.join(out, f"seed_{s}"), s, c)[k]
-                                           for k in ("success_rate", "trials")}} for s in seeds] for c in COLUMNS}
+        table[lever] = {c: [result_of(args, os.path.join(out, f"seed_{s}"), s, c) for s in seeds] for c in COLUMNS}
     mean = {lv: {c: float(np.mean([r["success_rate"] for r in got[c]])) for c in COLUMNS} for lv, got in table.items()}
     base = mean.get("recipe")
     lines = [[f"`{lv}`", " ".join(LEVERS[lv]) or "(the recipe)",
@@ -92,7 +84,7 @@ def main(argv=None):
                         f"{first['offline'][0]['trials']} trials, online over {first['seen'][0]['trials']} trials "
                         f"each; model `{args.model}`.", {"model": args.model, "table": table, "levers": LEVERS},
                         quick=args.quick)
-    md, _ = res.write(result, args.results or (os.path.join(args.runs, "results") if args.quick else "results"))
+    md, _ = res.write(result, common.results_dir(args))
     print(open(md).read())
     return result
 

@@ -80,12 +80,7 @@ def main(argv=None):
     p.add_argument("--recipe", default="approach")
     p.add_argument("--runs", help="recordings, models and policies (default: runs/model-studies; --quick: "
                                   "runs/model-studies-quick)")
-    p.add_argument("--seeds", default="0:4")
-    p.add_argument("--trials", type=int, help="offline trials per policy (default: the recipe's, 500)")
-    p.add_argument("--set", dest="overrides", nargs="*", default=[], help="learner fields")
-    p.add_argument("--model-set", dest="model_overrides", nargs="*", default=[], help="model fields")
-    p.add_argument("--quick", action="store_true", help="a tiny recording, model and learners: checks the pipeline")
-    p.add_argument("--results", help="where the .md and .json go (default: results/; --quick: <runs>/results)")
+    common.add_arguments(p, model_set=True)
     args = p.parse_args(argv)
     from dreamjax import config as C
 
@@ -115,7 +110,7 @@ def main(argv=None):
                         f"`{args.recipe}` recipe with one field changed per row.",
                         {"studies": data, "paper_tsd": {k: {str(v): s for v, s in STUDIES[k][2].items()}
                                                         for k in STUDIES}}, order, quick=args.quick)
-    md, _ = res.write(result, args.results or (os.path.join(args.runs, "results") if args.quick else "results"))
+    md, _ = res.write(result, common.results_dir(args))
     print(open(md).read())
     return result
 

@@ -44,11 +44,7 @@ def quick_inputs(args) -> None:
 
 def evaluate(args, policy: str, seed: int, column: str) -> dict:
     """One evaluation of ``policy`` (reused where it exists): offline, or online at the seen or unseen targets."""
-    data = ["--data", args.eval_data] if args.eval_data else []
-    mode = ["--mode", "offline", *data] if column == "offline" else \
-        ["--mode", "online", "--targets", "seen" if column == "seen" else args.unseen]
-    trials = args.trials if column == "offline" else args.online_trials
-    r = common.evaluated(policy, f"eval_study_{column}", seed, *mode, *(["--trials", str(trials)] if trials else []))
+    r = common.evaluate_column(args, policy, seed, "eval_study", column)
     return {"seed": seed, "success_rate": r["success_rate"], "mean_distance_m": r["mean_distance_m"],
             "trials": r["trials"]}
 
@@ -72,14 +68,9 @@ def main(argv=None):
     p.add_argument("--model", help="an approach-recipe train-model run folder")
     p.add_argument("--runs", help="policy folders (default: <model>-study; --quick: runs/study-quick)")
     p.add_argument("--eval-data", help="offline trials' recording (default: the model's held-out episodes)")
-    p.add_argument("--seeds", default="0:4")
     p.add_argument("--tasks", default=",".join(TASKS))
     p.add_argument("--unseen", default="unseen-wide", help="online unseen targets (default: forty other objects)")
-    p.add_argument("--trials", type=int, help="offline trials (default: the recipe's, 500)")
-    p.add_argument("--online-trials", type=int, help="online trials (default: the recipe's, 100)")
-    p.add_argument("--set", dest="overrides", nargs="*", default=[], help="learner fields on top of the recipes")
-    p.add_argument("--quick", action="store_true", help="a tiny recording, model and learners: checks the pipeline")
-    p.add_argument("--results", help="where the .md and .json go (default: results/; --quick: <runs>/results)")
+    common.add_arguments(p, online=True)
     args = p.parse_args(argv)
     from dreamjax import config as C
 
@@ -117,7 +108,7 @@ def main(argv=None):
                         res.markdown_table(header, rows) + "\n\n" + note,
                         {"model": args.model, "eval_data": args.eval_data, "unseen": args.unseen, "table": table,
                          "paper_conv": PAPER_CONV}, order, quick=args.quick)
-    md, _ = res.write(result, args.results or (os.path.join(args.runs, "results") if args.quick else "results"))
+    md, _ = res.write(result, common.results_dir(args))
     print(open(md).read())
     return result
 

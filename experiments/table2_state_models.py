@@ -93,7 +93,7 @@ def main(argv=None):
                         f"episodes" + (f" and on all of `{args.eval_data}`" if other else "") + ".",
                         {"data": args.data, "epochs": args.epochs, "rows": rows, "paper": PAPER},
                         orderings(rows), notes, quick=args.quick)
-    md, _ = res.write(result, args.results or (os.path.join(args.runs, "results") if args.quick else "results"))
+    md, _ = res.write(result, common.results_dir(args))
     print(open(md).read())
     return result
 

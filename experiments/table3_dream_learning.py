@@ -82,12 +82,8 @@ def main(argv=None):
     p.add_argument("--eval-data", default="data/office_eval")
     p.add_argument("--algos", default=",".join(ALGOS))
     p.add_argument("--starts", default=",".join(STARTS))
-    p.add_argument("--seeds", default="0", help="learner seeds, e.g. 0:4")
     p.add_argument("--recipe", help="named learner settings (default: the model's)")
-    p.add_argument("--trials", type=int, help="offline trials per policy (default: the recipe's, 500)")
-    p.add_argument("--set", dest="overrides", nargs="*", default=[])
-    p.add_argument("--quick", action="store_true", help="a tiny recording, model and learners: checks the pipeline")
-    p.add_argument("--results", help="where the .md and .json go (default: results/; --quick: <runs>/results)")
+    common.add_arguments(p, seeds="0")
     args = p.parse_args(argv)
     from dreamjax import config as C
 
@@ -118,7 +114,7 @@ def main(argv=None):
                         f"model `{args.model}`.",
                         {"model": args.model, "eval_data": args.eval_data, "table": table, "paper_conv": PAPER_CONV},
                         orderings(table), quick=args.quick)
-    md, _ = res.write(result, args.results or (os.path.join(args.runs, "results") if args.quick else "results"))
+    md, _ = res.write(result, common.results_dir(args))
     print(open(md).read())
     return result
 

@@ -72,12 +72,7 @@ def main(argv=None):
     p.add_argument("--actions", default="1000,2000,5000,10000,20000,40000")
     p.add_argument("--runs", help="recordings, models and policies (default: runs/table6; --quick: runs/table6-quick)")
     p.add_argument("--eval-data", default="data/appr_eval_s2", help="D2 pairs and offline trials (recorded if missing)")
-    p.add_argument("--seeds", default="0:4")
-    p.add_argument("--trials", type=int, help="offline trials per policy (default: the recipe's, 500)")
-    p.add_argument("--set", dest="overrides", nargs="*", default=[], help="learner fields")
-    p.add_argument("--model-set", dest="model_overrides", nargs="*", default=[], help="model fields")
-    p.add_argument("--quick", action="store_true", help="a tiny recording, model and learners: checks the pipeline")
-    p.add_argument("--results", help="where the .md, .json and .png go (default: results/; --quick: <runs>/results)")
+    common.add_arguments(p, model_set=True)
     args = p.parse_args(argv)
     from dreamjax import config as C
 
@@ -98,7 +93,7 @@ def main(argv=None):
              res.spread([r["success_rate"] for r in s["policies"]], 100, unit="%"),
              f"{PAPER_TSD[n][0]:.2f}, {100 * PAPER_TSD[n][1]:.0f}%" if n in PAPER_TSD else "-"]
             for n, s in sizes.items()]
-    root = args.results or (os.path.join(args.runs, "results") if args.quick else "results")
+    root = common.results_dir(args)
     os.makedirs(root, exist_ok=True)
     plot(sizes, os.path.join(root, f"{NAME}.png"))
     trials = next(iter(sizes.values()))["policies"][0]["trials"]

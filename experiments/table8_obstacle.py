@@ -41,13 +41,7 @@ def online(args, policy: str, seed: int) -> dict:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", help="recordings, models and policies (default: runs/table8; --quick: runs/table8-quick)")
-    p.add_argument("--seeds", default="0:4")
-    p.add_argument("--trials", type=int, help="offline trials per policy (default: the recipe's, 500)")
-    p.add_argument("--online-trials", type=int, help="online trials per policy (default: the recipe's, 100)")
-    p.add_argument("--set", dest="overrides", nargs="*", default=[], help="learner fields")
-    p.add_argument("--model-set", dest="model_overrides", nargs="*", default=[], help="model fields")
-    p.add_argument("--quick", action="store_true", help="a tiny recording, models and learners: checks the pipeline")
-    p.add_argument("--results", help="where the .md and .json go (default: results/; --quick: <runs>/results)")
+    common.add_arguments(p, online=True, model_set=True)
     args = p.parse_args(argv)
     from dreamjax import config as C
 
@@ -94,7 +88,7 @@ def main(argv=None):
                         f"{first['online'][0]['trials']} trials each at the seen targets with the pipe, offline over "
                         f"{first['policies'][0]['trials']} trials from `{eval_data}` (its dead reckoning does not see "
                         f"the pipe).", {"table": table, "paper": PAPER}, order, quick=args.quick)
-    md, _ = res.write(result, args.results or (os.path.join(args.runs, "results") if args.quick else "results"))
+    md, _ = res.write(result, common.results_dir(args))
     print(open(md).read())
     return result
 
