@@ -45,9 +45,7 @@ def cmd_collect(args):
         from dreamjax.robot import Policy
 
         policy = Policy.load(cfg.policy)
-
-        def driver(image):
-            return policy.act(image, rgb=True)[0]
+        driver = lambda image: policy.act(image, rgb=True)[0]
     m = collect.collect(args.out, cfg, workers=args.workers, progress=not args.quiet, driver=driver)
     s = m["stats"]
     rate = s["frames_per_s_last_run"]
