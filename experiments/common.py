@@ -35,7 +35,7 @@ def seeds_text(values) -> str:
 
 def command(module: str, argv) -> str:
     """The command line that ran ``module`` with ``argv`` (None: this process's)."""
-    return f"python -m experiments.{module} " + " ".join(sys.argv[1:] if argv is None else argv)
+    return " ".join(["python", "-m", f"experiments.{module}", *(sys.argv[1:] if argv is None else argv)])
 
 
 def add_arguments(p, seeds: str = "0:4", online: bool = False, model_set: bool = False) -> None:
