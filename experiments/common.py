@@ -82,12 +82,13 @@ def learn(out: str, *args) -> str:
 
 def evaluated(policy: str, name: str, seed: int, *args) -> dict:
     """``policy``'s evaluation ``<policy>/<name>.json`` (``evaluate --policy policy --seed
-    seed <args>``, run only where the file is missing)."""
+    seed <args>``, run only where the file is missing), without its ``per_trial`` record
+    (which stays in that file, out of the results files)."""
     js = os.path.join(policy, f"{name}.json")
     if not os.path.exists(js):
         run("evaluate", "--policy", policy, "--seed", str(seed), "--json", js, "--quiet", *args)
     with open(js) as fh:
-        return json.load(fh)
+        return {k: v for k, v in json.load(fh).items() if k != "per_trial"}
 
 
 def quick_model(runs: str, recipe: str) -> tuple[str, str]:

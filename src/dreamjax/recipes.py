@@ -203,7 +203,9 @@ OBSTACLE = Recipe(
     (docs/learning.md, "The obstacle world"), learner seeds 0-4: online 24.8% at seen
     targets with the pipe (15-35%) against constant forward's 4%; with the approach
     recipe's ``init_std=0.1`` (seed 0) the actor drove straight into the pipe (6%) and
-    its dream found a goal in 2% of its trajectories. Far from the paper's 75%.""",
+    its dream found a goal in 2% of its trajectories. The full Table VIII run
+    (results/table8_obstacle.md, a fresh recording of seed 1, learner seeds 0-2): 24.7%
+    online (17/40/17), the occupancy-state baseline 0.7%. Far from the paper's 75%.""",
     collect={**_APPROACH_COLLECT, "obstacle": True},
     model=_APPROACH_MODEL,
     learn={**_APPROACH_LEARN, "init_std": 0.5},

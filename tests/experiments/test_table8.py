@@ -14,7 +14,7 @@ def test_quick_table8_compares_dreaming_with_the_occupancy_state_past_the_pipe(t
     assert occupancy == "occupancy"
     for row, got in table.items():
         (on,) = got["online"]
-        assert on["trials"] == 2 and on["obstacle"]
+        assert on["trials"] == 2 and on["obstacle"] and "per_trial" not in on  # the summary, not every trial
     assert [o.claim for o in result.orderings] == ["online, dreaming above the object-occupancy state (paper settings)",
                                                    "online, dreaming above the constant forward"]
     assert "| object-occupancy state (paper settings) |" in open(os.path.join(runs, "results", "table8_obstacle.md")).read()
