@@ -114,14 +114,30 @@ def collect_if_missing(path: str, *args) -> None:
         run("collect", "--out", path, *args)
 
 
+def offline_row(policy: str, seed: int, eval_data: str, trials=None) -> dict:
+    """``policy`` evaluated offline on ``eval_data`` (:func:`evaluated`), as ``{"seed", "success_rate", "trials"}``."""
+    r = evaluated(policy, "eval_offline_study", seed, "--mode", "offline", "--data", eval_data,
+                  *(["--trials", str(trials)] if trials else []))
+    return {"seed": seed, "success_rate": r["success_rate"], "trials": r["trials"]}
+
+
+def constant_forward(runs: str, name: str, model: str, eval_data: str, seed: int, trials=None) -> tuple[str, dict]:
+    """Constant forward in ``model``'s dream (``runs/learn_<name>``; its detector still
+    ends the offline trials), evaluated offline; returns (its policy folder, :func:`offline_row`)."""
+    out = learn(os.path.join(runs, f"learn_{name}"), "--model", model, "--algo", "constant", "--seeds", str(seed))
+    policy = os.path.join(out, f"seed_{seed}")
+    return policy, offline_row(policy, seed, eval_data, trials)
+
+
 def model_and_policies(runs: str, name: str, recipe: str, rec: str, collect_args, model_sets, learn_sets,
-                       eval_data: str, seeds, trials=None) -> dict:
+                       eval_data: str, seeds, trials=None, constant: bool = False) -> dict:
     """One row of a model study: record ``rec`` where missing (``collect --recipe recipe
     <collect_args> --seed 1``), train ``runs/model_<name>`` on it with ``model_sets``, score its
     D2 (Eq. 5) on ``eval_data``'s pairs, learn the recipe's learner with ``learn_sets``
     for ``seeds`` in one job and evaluate each seed offline on ``eval_data``. Every
     finished stage is reused. Returns ``{"D2", "policies": [{"seed", "success_rate",
-    "trials"}]}``."""
+    "trials"}]}``, with ``constant`` also ``"constant"``: constant forward in that model
+    at the first seed (:func:`constant_forward`)."""
     model = os.path.join(runs, f"model_{name}")
     collect_if_missing(rec, "--recipe", recipe, *collect_args, "--seed", "1")
     if not os.path.exists(os.path.join(model, "state.json")):
@@ -134,9 +150,7 @@ def model_and_policies(runs: str, name: str, recipe: str, rec: str, collect_args
         d2 = json.load(fh)["D2"]
     out = learn(os.path.join(runs, f"learn_{name}"), "--model", model, "--recipe", recipe,
                 "--seeds", seeds_text(seeds), *(["--set", *learn_sets] if learn_sets else []))
-    rows = []
-    for seed in seeds:
-        r = evaluated(os.path.join(out, f"seed_{seed}"), "eval_offline_study", seed, "--mode", "offline",
-                      "--data", eval_data, *(["--trials", str(trials)] if trials else []))
-        rows.append({"seed": seed, "success_rate": r["success_rate"], "trials": r["trials"]})
-    return {"D2": d2, "policies": rows}
+    got = {"D2": d2, "policies": [offline_row(os.path.join(out, f"seed_{s}"), s, eval_data, trials) for s in seeds]}
+    if constant:
+        got["constant"] = constant_forward(runs, f"{name}_constant", model, eval_data, seeds[0], trials)[1]
+    return got

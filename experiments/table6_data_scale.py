@@ -7,8 +7,9 @@ For each number of actions, records that many with the recipe's collection (its
 episode length, seed 1), trains the recipe's model on it, scores D2 (Eq. 5) on the
 evaluation recording's pairs, learns the recipe's learner for all seeds in one
 ``learn --seeds`` job and evaluates each seed offline on the evaluation recording
-(its approach trials). Writes the table beside the paper's (TSD) numbers, whether
-more data did better (D2 not rising and success not falling from each size to the
+(its approach trials), and constant forward in the same model (its detector ends
+the trials) at the first seed. Writes the table beside the paper's (TSD) numbers,
+whether more data did better (D2 not rising and success not falling from each size to the
 next), and ``table6_data_scale.png`` (success and D2 against the actions) to
 ``results/``. Finished stages are reused. ``--quick`` runs 48 and 96 actions of a
 tiny recording with a tiny model and learner.
@@ -38,7 +39,7 @@ def one_size(args, actions: int, seeds: list) -> dict:
     got = common.model_and_policies(args.runs, str(actions), args.recipe, os.path.join(args.runs, f"rec_{actions}"),
                                     [*(common.QUICK_WORLD if args.quick else ()), "--episodes", str(episodes),
                                      "--steps", str(steps)], args.model_overrides, args.overrides, args.eval_data,
-                                    seeds, args.trials)
+                                    seeds, args.trials, constant=True)
     return {"actions": episodes * steps, "episodes": episodes, **got}
 
 
@@ -91,6 +92,7 @@ def main(argv=None):
     sizes = {int(n): one_size(args, int(n), seeds) for n in args.actions.split(",")}
     rows = [[f"{s['actions']:,} ({s['episodes']} episodes)", f"{s['D2']:.3f}",
              res.spread([r["success_rate"] for r in s["policies"]], 100, unit="%"),
+             f"{100 * s['constant']['success_rate']:.1f}%",
              f"{PAPER_TSD[n][0]:.2f}, {100 * PAPER_TSD[n][1]:.0f}%" if n in PAPER_TSD else "-"]
             for n, s in sizes.items()]
     root = common.results_dir(args)
@@ -100,7 +102,7 @@ def main(argv=None):
     result = res.Result(NAME, "Table VI: the dreaming model and its policies from 1,000 to 40,000 actions",
                         common.command(NAME, argv), args.recipe, seeds,
                         res.markdown_table(["recorded actions", "D2 (Eq. 5)", "offline approach success",
-                                            "paper (TSD): D2, success"], rows)
+                                            "constant forward", "paper (TSD): D2, success"], rows)
                         + f"\n\nD2 on the pairs of `{args.eval_data}`, success over {trials} offline trials from "
                         f"it (mean +- std over learner seeds, each in brackets); every size recorded with seed 1 "
                         f"and the `{args.recipe}` recipe. ![success and D2]({NAME}.png)",

@@ -65,13 +65,9 @@ def main(argv=None):
         learned = os.path.join(args.runs, f"learn_{recipe}")
         got["online"] = [online(args, os.path.join(learned, f"seed_{s}"), s) for s in seeds]
         table[row] = got
-    constant = common.learn(os.path.join(args.runs, "learn_constant"), "--model",
-                            os.path.join(args.runs, "model_obstacle"), "--algo", "constant", "--seeds", str(seeds[0]))
-    policy = os.path.join(constant, f"seed_{seeds[0]}")
-    off = common.evaluated(policy, "eval_offline_study", seeds[0], "--mode", "offline", "--data", eval_data,
-                           *(["--trials", str(args.trials)] if args.trials else []))
-    table["constant forward"] = {"policies": [{"seed": seeds[0], "success_rate": off["success_rate"],
-                                               "trials": off["trials"]}], "online": [online(args, policy, seeds[0])]}
+    policy, off = common.constant_forward(args.runs, "constant", os.path.join(args.runs, "model_obstacle"), eval_data,
+                                          seeds[0], args.trials)
+    table["constant forward"] = {"policies": [off], "online": [online(args, policy, seeds[0])]}
     rate = lambda rs: res.spread([r["success_rate"] for r in rs], 100, unit="%")
     lines = [[row, rate(got["online"]), rate(got["policies"]), *PAPER[row]] for row, got in table.items()]
     mean = {row: float(np.mean([r["success_rate"] for r in got["online"]])) for row, got in table.items()}

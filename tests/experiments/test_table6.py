@@ -15,9 +15,12 @@ def test_quick_table6_records_trains_and_learns_at_each_size(tmp_path):
         assert s["D2"] == json.load(open(os.path.join(runs, f"model_{n}", "eval_study.json")))["D2"]
         (p,) = s["policies"]
         assert p["trials"] == 8 and p["seed"] == 0
+        assert s["constant"]["trials"] == 8  # constant forward in the same model
+        assert json.load(open(os.path.join(runs, f"learn_{n}_constant", "seed_0", "config.json")))["config"]["algo"] \
+            == "constant"
     d2, more_data = result.orderings
     assert d2.met == (sizes[96]["D2"] <= sizes[48]["D2"])
     assert more_data.met == (sizes[96]["policies"][0]["success_rate"] >= sizes[48]["policies"][0]["success_rate"])
     assert os.path.getsize(os.path.join(runs, "results", "table6_data_scale.png")) > 1000
     md = open(os.path.join(runs, "results", "table6_data_scale.md")).read()
-    assert "| 96 (12 episodes) |" in md and "table6_data_scale.png" in md
+    assert "| 96 (12 episodes) |" in md and "| constant forward |" in md and "table6_data_scale.png" in md
