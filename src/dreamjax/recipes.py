@@ -140,7 +140,8 @@ APPROACH = Recipe(
     63.2%. A second training of recording 1's model (on a machine with AVX-512, the
     others without): 55.0% at the forty (43-63%), 74.4% at seen targets (70-81%),
     offline 68.4% (53.4-73.8%) against 61.8%: the model's training moves the numbers
-    as much as the learner's seed.""",
+    as much as the learner's seed. A third, at training seed 0 (results/table6_data_scale.md,
+    learner seeds 0-2): offline 81.6% (79.2-85.0%) against 62.6%.""",
     collect=_APPROACH_COLLECT,
     model=_RECOLOURED_MODEL,
     learn={**_APPROACH_LEARN, "turn": 0.5, "stop": 0.5},
