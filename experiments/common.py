@@ -114,19 +114,20 @@ def collect_if_missing(path: str, *args) -> None:
         run("collect", "--out", path, *args)
 
 
-def offline_row(policy: str, seed: int, eval_data: str, trials=None) -> dict:
-    """``policy`` evaluated offline on ``eval_data`` (:func:`evaluated`), as ``{"seed", "success_rate", "trials"}``."""
-    r = evaluated(policy, "eval_offline_study", seed, "--mode", "offline", "--data", eval_data,
+def offline_row(policy: str, seed: int, eval_data: str, trials=None, name: str = "eval_offline_study",
+                fields=("success_rate", "trials")) -> dict:
+    """``policy`` evaluated offline on ``eval_data`` into ``<policy>/<name>.json``
+    (:func:`evaluated`), as ``{"seed", *fields}``."""
+    r = evaluated(policy, name, seed, "--mode", "offline", "--data", eval_data,
                   *(["--trials", str(trials)] if trials else []))
-    return {"seed": seed, "success_rate": r["success_rate"], "trials": r["trials"]}
+    return {"seed": seed, **{k: r[k] for k in fields}}
 
 
-def constant_forward(runs: str, name: str, model: str, eval_data: str, seed: int, trials=None) -> tuple[str, dict]:
-    """Constant forward in ``model``'s dream (``runs/learn_<name>``; its detector still
-    ends the offline trials), evaluated offline; returns (its policy folder, :func:`offline_row`)."""
+def constant_forward(runs: str, name: str, model: str, seed: int) -> str:
+    """Constant forward in ``model``'s dream, learned into ``runs/learn_<name>`` (its
+    detector still ends the offline trials); returns its policy folder."""
     out = learn(os.path.join(runs, f"learn_{name}"), "--model", model, "--algo", "constant", "--seeds", str(seed))
-    policy = os.path.join(out, f"seed_{seed}")
-    return policy, offline_row(policy, seed, eval_data, trials)
+    return os.path.join(out, f"seed_{seed}")
 
 
 def model_and_policies(runs: str, name: str, recipe: str, rec: str, collect_args, model_sets, learn_sets,
@@ -152,5 +153,6 @@ def model_and_policies(runs: str, name: str, recipe: str, rec: str, collect_args
                 "--seeds", seeds_text(seeds), *(["--set", *learn_sets] if learn_sets else []))
     got = {"D2": d2, "policies": [offline_row(os.path.join(out, f"seed_{s}"), s, eval_data, trials) for s in seeds]}
     if constant:
-        got["constant"] = constant_forward(runs, f"{name}_constant", model, eval_data, seeds[0], trials)[1]
+        got["constant"] = offline_row(constant_forward(runs, f"{name}_constant", model, seeds[0]), seeds[0],
+                                      eval_data, trials)
     return got

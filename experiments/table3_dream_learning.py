@@ -52,12 +52,9 @@ def learn_and_evaluate(args, algo: str, starts: str, seeds: list) -> list:
     common.learn(out, "--model", args.model, "--algo", algo, "--task", "approach", "--starts", starts,
                  "--seeds", common.seeds_text(seeds), *(["--recipe", args.recipe] if args.recipe else []),
                  *(["--set", *args.overrides] if args.overrides else []))
-    rows = []
-    for seed in seeds:
-        r = common.evaluated(os.path.join(out, f"seed_{seed}"), "eval_offline_table3", seed, "--mode", "offline",
-                             "--data", args.eval_data, *(["--trials", str(args.trials)] if args.trials else []))
-        rows.append({"seed": seed, **{k: r[k] for k in ("success_rate", "mean_distance_m", "mean_steps", "trials")}})
-    return rows
+    return [common.offline_row(os.path.join(out, f"seed_{seed}"), seed, args.eval_data, args.trials,
+                               "eval_offline_table3", ("success_rate", "mean_distance_m", "mean_steps", "trials"))
+            for seed in seeds]
 
 
 def orderings(table: dict) -> list:

@@ -65,9 +65,9 @@ def main(argv=None):
         learned = os.path.join(args.runs, f"learn_{recipe}")
         got["online"] = [online(args, os.path.join(learned, f"seed_{s}"), s) for s in seeds]
         table[row] = got
-    policy, off = common.constant_forward(args.runs, "constant", os.path.join(args.runs, "model_obstacle"), eval_data,
-                                          seeds[0], args.trials)
-    table["constant forward"] = {"policies": [off], "online": [online(args, policy, seeds[0])]}
+    policy = common.constant_forward(args.runs, "constant", os.path.join(args.runs, "model_obstacle"), seeds[0])
+    table["constant forward"] = {"policies": [common.offline_row(policy, seeds[0], eval_data, args.trials)],
+                                 "online": [online(args, policy, seeds[0])]}
     rate = lambda rs: res.spread([r["success_rate"] for r in rs], 100, unit="%")
     lines = [[row, rate(got["online"]), rate(got["policies"]), *PAPER[row]] for row, got in table.items()]
     mean = {row: float(np.mean([r["success_rate"] for r in got["online"]])) for row, got in table.items()}
