@@ -702,6 +702,40 @@ def test_recolour_saturation_scales_the_colour_off_the_grey_axis():
         train.TrainConfig(recolour_saturation=0.3)
 
 
+def test_recolour_flat_paints_one_shaded_colour_per_window():
+    """train.recolour_flat f: a share f of the repainted windows get one colour q per
+    window, each target pixel q x its brightness over the target's mean in its image
+    (clipped to FLAT_SHADE); the texture's hues are gone, the background stays; f = 0
+    is the plain repainting."""
+    b = 128
+    frames = np.zeros((b, 2, 4, 4, 4), np.uint8)
+    frames[..., :3] = (50, 60, 70)
+    frames[:, :, 0, 0] = (200, 40, 40, 255)  # a red patch of the target, brightness 93.3
+    frames[:, :, 0, 1] = (40, 40, 200, 255)  # a blue one, the same brightness
+    frames[:, :, 1, 0] = (10, 10, 10, 255)  # a dark one: its ratio clips to 0.5
+    batch = train.data.Batch(image=frames[:, 0], action=np.ones((b, 3), np.float32), next_image=frames[:, 1],
+                             next_goal=np.zeros(b, bool))
+    plain = augment.recolour_batch(make_key(3), batch, 1.0)
+    for x, y in zip(plain, augment.recolour_batch(make_key(3), batch, 1.0, 0.0, 0.0)):
+        np.testing.assert_array_equal(x, y)
+    half = np.asarray(augment.recolour_batch(make_key(3), batch, 1.0, 0.0, 0.5).image, np.float64)
+    flat = np.abs(half[:, 0, 0, :3] - half[:, 0, 1, :3]).max(axis=1) <= 1  # red and blue patches alike
+    assert 0.3 < flat.mean() < 0.7
+    out = np.asarray(augment.recolour_batch(make_key(3), batch, 1.0, 0.0, 1.0).image, np.float64)
+    np.testing.assert_array_equal(out[:, 2:], frames[:, 0, 2:])
+    np.testing.assert_array_equal(out[:, 1, 1:], frames[:, 0, 1, 1:])
+    np.testing.assert_allclose(out[:, 0, 0, :3], out[:, 0, 1, :3], atol=1)
+    mean = (2 * 280 / 3 + 10) / 3
+    q = out[:, 0, 0, :3] / min(280 / 3 / mean, augment.FLAT_SHADE[1])
+    unclipped = out[:, 0, 0, :3] < 255
+    assert unclipped.mean() > 0.5
+    np.testing.assert_allclose(out[:, 1, 0, :3][unclipped], np.round(q * augment.FLAT_SHADE[0])[unclipped], atol=1.5)
+    assert q.min() > -1 and q.max() < 256 and np.ptp(q[:, 0]) > 150  # colours over the whole range
+    np.testing.assert_array_equal(out[..., 3], frames[:, 0, ..., 3])
+    with pytest.raises(ValueError, match="train.recolour_flat=0.5 changes repainted targets"):
+        train.TrainConfig(recolour_flat=0.5)
+
+
 def test_recolour_trains_on_repainted_targets_and_needs_the_masks(tiny_recording, seg_recording, tmp_path):
     with pytest.raises(ValueError, match=r"train.recolour must be in \[0, 1\], got 1.5"):
         tiny_cfg(seg_recording, "train.target_weight=5", "train.recolour=1.5")

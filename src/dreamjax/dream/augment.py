@@ -71,7 +71,10 @@ def hue_rotation(theta):
     return c * np.eye(3, dtype=np.float32) + (1 - c) * GREY_PROJECTION + s * cross
 
 
-def recolour_batch(key, batch, p: float, saturation: float = 0.0):
+FLAT_SHADE = (0.5, 1.5)  # a flat-painted pixel's brightness relative to its target's mean, clipped
+
+
+def recolour_batch(key, batch, p: float, saturation: float = 0.0, flat: float = 0.0):
     """``train.recolour`` p (beyond the paper; domain randomisation of object colours,
     Tobin et al. 2017): with probability p a window's target pixels (its images'
     fourth channel > 0, from ``train.target_weight``) are repainted, RGB -> clip(g S R x)
@@ -80,8 +83,12 @@ def recolour_batch(key, batch, p: float, saturation: float = 0.0):
     projection on the grey axis, c ~ U(1 - saturation, 1 + saturation)
     (``train.recolour_saturation``; S = I at 0, a grey copy at c = 0), the same for every
     image of the window: against seven recorded targets the model then meets targets
-    of every colour, and with a saturation jitter dull ones too. Everything else stays,
-    the masks too."""
+    of every colour, and with a saturation jitter dull ones too. With probability
+    ``flat`` (``train.recolour_flat``) a repainted window is instead painted one flat
+    colour q ~ U(0, 255)^3: RGB -> clip(q l / l_mean), l a pixel's brightness (the mean
+    of its RGB) and l_mean the mean over the image's target pixels, the ratio clipped to
+    FLAT_SHADE: shading stays, texture fades (the look of a plain-coloured object never
+    recorded, as pybullet's random_urdfs). Everything else stays, the masks too."""
     k_on, k_theta, k_gain = jax.random.split(key, 3)
     b = batch.action.shape[0]
     on = jax.random.bernoulli(k_on, p, (b,))
@@ -92,11 +99,23 @@ def recolour_batch(key, batch, p: float, saturation: float = 0.0):
         c = jax.random.uniform(jax.random.fold_in(key, 3), (b, 1, 1), minval=1 - saturation, maxval=1 + saturation)
         paint = (GREY_PROJECTION + c * (np.eye(3, dtype=np.float32) - GREY_PROJECTION)) @ paint
 
+    k_flat, k_colour = jax.random.split(jax.random.fold_in(key, 4))
+    plain = jax.random.bernoulli(k_flat, flat, (b,))
+    colour = jax.random.uniform(k_colour, (b, 3), maxval=255.0)
+
     def repaint(x):
-        m = paint.reshape(b, *[1] * (x.ndim - 2), 3, 3)
+        window = (b, *[1] * (x.ndim - 1))  # one value per window, broadcast over its pixels
         rgb = x[..., :3].astype(jnp.float32)
-        new = jnp.clip(jnp.round(jnp.sum(m * rgb[..., None, :], axis=-1)), 0, 255).astype(x.dtype)
-        hit = (x[..., 3:] > 0) & on.reshape(b, *[1] * (x.ndim - 1))
+        mask = x[..., 3:] > 0
+        new = jnp.sum(paint.reshape(*window[:-1], 3, 3) * rgb[..., None, :], axis=-1)
+        if flat:
+            lum = rgb.mean(axis=-1, keepdims=True)
+            mean = (jnp.sum(lum * mask, axis=(-3, -2), keepdims=True)
+                    / jnp.maximum(jnp.sum(mask, axis=(-3, -2), keepdims=True), 1))
+            shade = jnp.clip(lum / jnp.maximum(mean, 1.0), *FLAT_SHADE)
+            new = jnp.where(plain.reshape(window), colour.reshape(*window[:-1], 3) * shade, new)
+        new = jnp.clip(jnp.round(new), 0, 255).astype(x.dtype)
+        hit = mask & on.reshape(window)
         return jnp.concatenate([jnp.where(hit, new, x[..., :3]), x[..., 3:]], axis=-1)
 
     return batch._replace(**{n: repaint(x) for n, x in batch.fields_of(data.IMAGE_FIELDS).items()})

@@ -92,6 +92,7 @@ class TrainConfig:
     shift: int = 0  # n > 0: translate each training window by up to n pixels along each axis (beyond the paper)
     recolour: float = 0.0  # p > 0: repaint the target of a share p of the training windows (beyond the paper)
     recolour_saturation: float = 0.0  # s > 0: the repainting also scales the colour's saturation by U(1 - s, 1 + s)
+    recolour_flat: float = 0.0  # f > 0: a share f of the repainted windows get one flat, shaded colour instead
     still_weight: float = 0.0  # w > 0: f(s, no motion) = s, w ||f(s, 0) - s||^2 on encoded states (beyond the paper)
     compose_weight: float = 0.0  # w > 0: f(s_t, a_t then a_t+1) = Enc(I_t+2), pose input (beyond the paper)
     transition_epochs: int = 0  # n > 0: n more epochs after ``epochs`` fitting f alone to the states (beyond)
@@ -105,11 +106,12 @@ class TrainConfig:
             raise ValueError(f"train.lr must be > 0 and train.lr_decay in (0, 1], got {self.lr} and {self.lr_decay}")
         if not 0 <= self.recolour <= 1:
             raise ValueError(f"train.recolour must be in [0, 1], got {self.recolour}")
-        if not 0 <= self.recolour_saturation <= 1:
-            raise ValueError(f"train.recolour_saturation must be in [0, 1], got {self.recolour_saturation}")
-        if self.recolour_saturation and not self.recolour:
-            raise ValueError(f"train.recolour_saturation={self.recolour_saturation} changes repainted targets: "
-                             f"it needs train.recolour > 0")
+        for name in ("recolour_saturation", "recolour_flat"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"train.{name} must be in [0, 1], got {getattr(self, name)}")
+            if getattr(self, name) and not self.recolour:
+                raise ValueError(f"train.{name}={getattr(self, name)} changes repainted targets: "
+                                 f"it needs train.recolour > 0")
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"train.val_fraction must be in [0, 1), got {self.val_fraction}")
         for name in ("future_weight", "kl_weight", "goal_pos_weight", "goal_weight", "target_weight", "clip_norm",
@@ -173,7 +175,8 @@ def make_steps(model: DreamingModel, tc: TrainConfig, optimizer) -> Steps:
     def train_step(params, opt_state, key, batch, pos_weight, target, member_w=None, rel=None, frozen=False):
         batch, rel = split_leading((batch, rel))  # the batch over all local devices
         if tc.recolour:
-            batch = augment.recolour_batch(jax.random.fold_in(key, 3), batch, tc.recolour, tc.recolour_saturation)
+            batch = augment.recolour_batch(jax.random.fold_in(key, 3), batch, tc.recolour, tc.recolour_saturation,
+                                           tc.recolour_flat)
         if tc.mirror:
             batch, rel = augment.mirror_batch(jax.random.fold_in(key, 1), batch, rel)
         if tc.shift:
