@@ -29,7 +29,7 @@ def test_paper_recipe_is_the_defaults():
 
 
 def test_approach_recipe_is_the_command_line_it_replaces():
-    by_hand = C.apply_overrides(DreamConfig(data="d"), APPROACH_MODEL + ["train.recolour=0.5", "train.recolour_flat=0.5"])
+    by_hand = C.apply_overrides(DreamConfig(data="d"), APPROACH_MODEL + ["train.recolour=0.5"])
     assert recipes.model_config("approach", "d") == dataclasses.replace(by_hand, recipe="approach")
     given = dict(model="m", algo="actor-critic", task="approach", starts="real")
     by_hand = C.apply_overrides(LearnConfig(**given), APPROACH_LEARN + ["turn=0.5", "stop=0.5"])
@@ -44,7 +44,7 @@ def test_approach_recipe_is_the_command_line_it_replaces():
 
 def approach_model_without_recolour():
     """The approach model as quick and obstacle were measured with (before recolouring)."""
-    return C.apply_overrides(recipes.model_config("approach", "d"), ["train.recolour_flat=0", "train.recolour=0"])
+    return C.apply_overrides(recipes.model_config("approach", "d"), ["train.recolour=0"])
 
 
 def test_quick_recipe_is_approach_at_half_width_and_fewer_joint_epochs():
@@ -60,8 +60,8 @@ def test_quick_recipe_is_approach_at_half_width_and_fewer_joint_epochs():
 
 
 def test_avoid_recipe_is_the_approach_pipeline_learning_to_avoid_wide_with_a_margin_and_a_turn_cost():
-    without_flat = C.apply_overrides(recipes.model_config("approach", "d"), ["train.recolour_flat=0"])
-    assert recipes.model_config("avoid", "d") == dataclasses.replace(without_flat, recipe="avoid")
+    assert recipes.model_config("avoid", "d") == dataclasses.replace(recipes.model_config("approach", "d"),
+                                                                     recipe="avoid")
     assert recipes.collect_config("avoid") == recipes.collect_config("approach")
     given = dict(model="m", algo="actor-critic", task="avoid", starts="real")
     fields = [f for f in APPROACH_LEARN if not f.startswith(("reach=", "init_std="))] + ["init_std=0.5", "margin=1.2",

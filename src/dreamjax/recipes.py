@@ -104,10 +104,8 @@ PAPER = Recipe(
     (docs/learning.md).""",
 )
 
-# The avoid recipe's model: targets repainted in half of the training windows; the
-# approach recipe's paints half of those one flat, shaded colour.
+# The approach recipe's model: targets repainted in half of the training windows.
 _RECOLOURED_MODEL = {**_APPROACH_MODEL, "train.recolour": 0.5}
-_FLAT_PAINTED_MODEL = {**_RECOLOURED_MODEL, "train.recolour_flat": 0.5}
 
 APPROACH = Recipe(
     name="approach",
@@ -147,14 +145,13 @@ APPROACH = Recipe(
     online 82.8% at seen targets (78-88%), 65.8% at the forty (57-73%), offline 79.9%
     (72.0-85.0%).
 
-    Half of its repainted windows get one flat colour, shaded by the pixels' brightness
-    (``train.recolour_flat=0.5``; the never-recorded objects are plain-coloured, and a
-    hue turn leaves the white cube white): on that third training, learner seeds 0-4,
-    71.8% at the forty (70-76%) against 65.8%, 84.4% at seen targets (82-88%) against
-    82.8%, offline 82.8% (73.4-86.0%) against 79.9% and constant forward's 61.4%
+    Painting half of the repainted windows one flat, shaded colour
+    (``train.recolour_flat=0.5``, not kept) traded seen targets for unfamiliar ones:
+    over recordings 0 and 1 (training seed 0, learner seeds 0-4 each) 66.7% at the forty
+    against 61.0%, 77.5% at seen targets against 80.6%, offline 78.3% against 79.9%
     (docs/learning.md).""",
     collect=_APPROACH_COLLECT,
-    model=_FLAT_PAINTED_MODEL,
+    model=_RECOLOURED_MODEL,
     learn={**_APPROACH_LEARN, "turn": 0.5, "stop": 0.5},
 )
 
@@ -179,9 +176,8 @@ QUICK = Recipe(
 AVOID = Recipe(
     name="avoid",
     summary="avoiding the target with the approach recipe's recording and model: +d_v per step, -100 at a collision, exploring wide, a 1.2 m margin, a turn cost",
-    doc="""The approach recipe's recording and model, without its flat paint (measured
-    before it; the goal detector that ends an approach is the collision an avoider must
-    not reach) and its actor-critic learner
+    doc="""The approach recipe's recording and model (the goal detector that ends an
+    approach is the collision an avoider must not reach) and its actor-critic learner
     for the avoid task (paper Section 6.3), without ``reach`` and ``stop`` (approach
     terms), with ``init_std=0.5`` in place of 0.1, ``margin=1.2`` (a dreamed collision
     also where the target head puts the target in view within 1.2 m) and the approach
