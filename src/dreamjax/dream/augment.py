@@ -99,9 +99,10 @@ def recolour_batch(key, batch, p: float, saturation: float = 0.0, flat: float = 
         c = jax.random.uniform(jax.random.fold_in(key, 3), (b, 1, 1), minval=1 - saturation, maxval=1 + saturation)
         paint = (GREY_PROJECTION + c * (np.eye(3, dtype=np.float32) - GREY_PROJECTION)) @ paint
 
-    k_flat, k_colour = jax.random.split(jax.random.fold_in(key, 4))
-    plain = jax.random.bernoulli(k_flat, flat, (b,))
-    colour = jax.random.uniform(k_colour, (b, 3), maxval=255.0)
+    if flat:  # which repainted windows get one flat colour, and which colour
+        k_flat, k_colour = jax.random.split(jax.random.fold_in(key, 4))
+        plain = jax.random.bernoulli(k_flat, flat, (b,))
+        colour = jax.random.uniform(k_colour, (b, 3), maxval=255.0)
 
     def repaint(x):
         window = (b, *[1] * (x.ndim - 1))  # one value per window, broadcast over its pixels
