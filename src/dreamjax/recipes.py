@@ -214,7 +214,9 @@ OBSTACLE = Recipe(
     recipe's ``init_std=0.1`` (seed 0) the actor drove straight into the pipe (6%) and
     its dream found a goal in 2% of its trajectories. The full Table VIII run
     (results/table8_obstacle.md, a fresh recording of seed 1, learner seeds 0-2): 24.7%
-    online (17/40/17), the occupancy-state baseline 0.7%. Far from the paper's 75%.""",
+    online (17/40/17), the occupancy-state baseline 0.7%. Far from the paper's 75%.
+    A second round (3,000 random actions, then 2,000 driven by a policy learned on them)
+    did worse: 14.4% online (4-47%, learner seeds 0-4; docs/learning.md).""",
     collect={**_APPROACH_COLLECT, "obstacle": True},
     model=_APPROACH_MODEL,
     learn={**_APPROACH_LEARN, "init_std": 0.5},
