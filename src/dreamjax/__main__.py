@@ -35,7 +35,8 @@ def cmd_collect(args):
     from dreamjax.world import collect
 
     given = dict(episodes=args.episodes, steps=args.steps, seed=args.seed, image_size=args.image_size,
-                 targets=args.targets, obstacle=args.obstacle or None, actuation_noise=args.actuation_noise,
+                 targets=args.targets, obstacle=args.obstacle or None, obstacle_share=args.obstacle_share,
+                 actuation_noise=args.actuation_noise,
                  near_fraction=args.near_fraction, far_fraction=args.far_fraction, far_gap=args.far_gap,
                  smooth=args.smooth, straight_fraction=args.straight_fraction, straight_run=args.straight_run,
                  segmentation=args.segmentation, policy=args.policy, policy_share=args.policy_share)
@@ -303,6 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated target names or URDF paths (default: the seven seen targets); "
                         "'unseen' and 'unseen-wide' (40 random objects) name sets never recorded")
     p.add_argument("--obstacle", action="store_true", help="a standing pipe between robot and target (Table VIII)")
+    p.add_argument("--obstacle-share", type=float,
+                   help="with the pipe: the share of episodes that have it, in [0, 1] (default 1)")
     p.add_argument("--actuation-noise", type=float, help="relative actuation noise (default 0: off)")
     p.add_argument("--near-fraction", type=float,
                    help="fraction of episodes that start near the target, for goal examples (approach: 0.2; paper: 0.8)")

@@ -189,3 +189,21 @@ def test_a_driver_with_a_bad_action_is_stopped_naming_the_policy_episode_and_ste
     cfg = dataclasses.replace(TINY, policy=str(tmp_path / "p.npz"), policy_share=1.0)
     with pytest.raises(ValueError, match=r"p.npz: the driver's action at episode 0, step 0: non-finite d_v"):
         collect.collect(str(tmp_path / "r"), cfg, progress=False, driver=lambda image: np.array([0, np.nan, 0]))
+
+
+def test_an_obstacle_share_takes_the_pipe_out_of_the_other_episodes_from_the_same_starts():
+    with pytest.raises(ValueError, match="obstacle_share must be in"):
+        collect.CollectConfig(obstacle=True, obstacle_share=1.5)
+    every = collect.CollectConfig(episodes=8, steps=2, image_size=32, obstacle=True, segmentation=True,
+                                  near_fraction=0.0, far_fraction=1.0)
+    half = dataclasses.replace(every, obstacle_share=0.5)
+    with collect._make_world(every) as w:
+        eps = [(collect.record_episode(w, every, i), collect.record_episode(w, half, i)) for i in range(8)]
+    from dreamjax.world import office
+    with_pipe = [bool((b["segmentation"] == office.CLASSES.index("obstacle")).any()) for _, b in eps]
+    assert 0 < sum(with_pipe) < 8, with_pipe
+    for (a, b), pipe in zip(eps, with_pipe):
+        np.testing.assert_array_equal(a["poses"][0], b["poses"][0])  # the same start
+        np.testing.assert_array_equal(a["actions"], b["actions"])
+        assert (a["segmentation"] == office.CLASSES.index("obstacle")).any()
+        assert np.array_equal(a["images"], b["images"]) == pipe  # with the pipe: the episode unchanged

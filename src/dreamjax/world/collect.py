@@ -61,6 +61,7 @@ class CollectConfig:
     image_size: int = 64
     targets: tuple[str, ...] = office.SEEN_TARGETS
     obstacle: bool = False
+    obstacle_share: float = 1.0  # with ``obstacle``: the share of episodes with the pipe, in [0, 1]
     actuation_noise: float = 0.0
     near_fraction: float = 0.8
     far_fraction: float = 0.0  # episodes that start far_gap from the target, facing it
@@ -86,6 +87,8 @@ class CollectConfig:
                 and self.near_fraction + self.far_fraction <= 1.0):
             raise ValueError(f"near_fraction and far_fraction must be in [0, 1] with a sum of at most 1, "
                              f"got {self.near_fraction} and {self.far_fraction}")
+        if not 0.0 <= self.obstacle_share <= 1.0:
+            raise ValueError(f"obstacle_share must be in [0, 1], got {self.obstacle_share}")
         if not 0.0 <= self.policy_share <= 1.0:
             raise ValueError(f"policy_share must be in [0, 1], got {self.policy_share}")
         if len(self.far_gap) != 2 or not 0.0 <= self.far_gap[0] < self.far_gap[1]:
@@ -141,12 +144,15 @@ def record_episode(world: office.OfficeWorld, cfg: CollectConfig, index: int, dr
     """Record episode ``index``: a reset then ``cfg.steps`` random actions; with
     ``driver`` (``image -> action``), each step the driver's action on the current frame
     with probability ``cfg.policy_share`` (checked: finite, within the bounds), else the
-    random one."""
-    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, index]))
+    random one. In the obstacle world a share ``cfg.obstacle_share`` of the episodes has
+    the pipe, drawn from a stream of its own: the others start as they would with it."""
+    seeds = np.random.SeedSequence([cfg.seed, index])
+    rng = np.random.default_rng(seeds)
     u = rng.uniform()
     gap = (office.NEAR_GAP if u < cfg.near_fraction
            else cfg.far_gap if u < cfg.near_fraction + cfg.far_fraction else None)
-    obs = world.reset(rng, gap=gap)
+    pipe = cfg.obstacle_share >= 1.0 or np.random.default_rng(seeds.spawn(1)[0]).uniform() < cfg.obstacle_share
+    obs = world.reset(rng, gap=gap, pipe=pipe)
     acts = random_actions(rng, cfg.steps, cfg.smooth, cfg.straight_fraction, cfg.straight_run)
     driven = rng.uniform(size=cfg.steps) < cfg.policy_share if driver is not None else np.zeros(cfg.steps, bool)
     images, poses, goal, classes = [obs.image], [obs.pose], [obs.goal], [obs.classes]

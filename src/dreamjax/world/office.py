@@ -40,6 +40,7 @@ WALL_H, WALL_T = 2.5, 0.1
 ROBOT_HEIGHT = 0.40
 TARGET_SIZE = 0.40  # largest extent of a target after scaling, m
 PIPE_RADIUS, PIPE_HEIGHT = 0.06, 1.2
+PIPE_AWAY = (-5.0, -5.0)  # m, where the pipe stands outside the room when it is not in use
 QUAD_CELL = 0.5  # m, largest cell of the floor, wall and ceiling meshes
 NEAR_GAP = (0.0, 0.5)  # m, near starts: robot edge this far from the target edge
 FAR_GAP = (0.5, 3.0)  # m, far starts: the same, farther, still facing the target
@@ -266,7 +267,7 @@ class OfficeWorld:
         self.robot = self._cylinder((1, 1, ROBOT_HEIGHT / 2 + 0.005), ROBOT_RADIUS, ROBOT_HEIGHT, (0.15, 0.15, 0.15, 1))
         self.pipe = None
         if self.obstacle:
-            self.pipe = self._cylinder((-5, -5, PIPE_HEIGHT / 2), PIPE_RADIUS, PIPE_HEIGHT, (0.85, 0.85, 0.85, 1))
+            self.pipe = self._cylinder((*PIPE_AWAY, PIPE_HEIGHT / 2), PIPE_RADIUS, PIPE_HEIGHT, (0.85, 0.85, 0.85, 1))
         self.target_bodies, self.target_radii, self._offsets = [], [], []
         for name in self.target_names:
             body, radius = self._load_target(resolve_target(name))
@@ -382,14 +383,15 @@ class OfficeWorld:
         )
 
     def reset(self, rng: np.random.Generator, target_id: int | None = None,
-              gap: tuple[float, float] | None = None) -> Observation:
+              gap: tuple[float, float] | None = None, pipe: bool = True) -> Observation:
         """Start an episode: random target (or ``target_id``) at a random free spot, the
         robot at a random free pose; with ``gap = (lo, hi)`` (e.g. NEAR_GAP, FAR_GAP) the
         robot's edge starts lo-hi m from the target's edge, roughly facing it (heading
         within FACING_JITTER of the target's bearing); a start farther than NEAR_GAP also
         needs nothing between camera and target but the pipe (nearer ones practically
         always see it, and keep the draws of recordings made before far starts existed).
-        All randomness comes from ``rng``."""
+        In the obstacle world ``pipe=False`` takes the pipe out of the room once the start
+        is drawn (the same draws and start as with it). All randomness comes from ``rng``."""
         if target_id is None:
             target_id = int(rng.integers(len(self.target_bodies)))
         if not 0 <= target_id < len(self.target_bodies):
@@ -418,6 +420,8 @@ class OfficeWorld:
                 break
         else:
             raise RuntimeError("could not place the robot in free space")
+        if self.pipe is not None and not pipe:
+            self._call(p.resetBasePositionAndOrientation, self.pipe, (*PIPE_AWAY, PIPE_HEIGHT / 2), (0, 0, 0, 1))
         self.pose = np.array([x, y, (th + math.pi) % (2 * math.pi) - math.pi])
         self._set_robot(x, y)
         return self.observe()
