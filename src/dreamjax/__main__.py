@@ -36,8 +36,8 @@ def cmd_collect(args):
 
     given = dict(episodes=args.episodes, steps=args.steps, seed=args.seed, image_size=args.image_size,
                  targets=args.targets, obstacle=args.obstacle or None, obstacle_share=args.obstacle_share,
-                 actuation_noise=args.actuation_noise,
-                 near_fraction=args.near_fraction, far_fraction=args.far_fraction, far_gap=args.far_gap,
+                 actuation_noise=args.actuation_noise, near_fraction=args.near_fraction,
+                 far_fraction=args.far_fraction, far_gap=args.far_gap,
                  smooth=args.smooth, straight_fraction=args.straight_fraction, straight_run=args.straight_run,
                  segmentation=args.segmentation, policy=args.policy, policy_share=args.policy_share)
     cfg = recipes.collect_config(args.recipe, **{k: v for k, v in given.items() if v is not None})

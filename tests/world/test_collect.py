@@ -200,10 +200,11 @@ def test_an_obstacle_share_takes_the_pipe_out_of_the_other_episodes_from_the_sam
     with collect._make_world(every) as w:
         eps = [(collect.record_episode(w, every, i), collect.record_episode(w, half, i)) for i in range(8)]
     from dreamjax.world import office
-    with_pipe = [bool((b["segmentation"] == office.CLASSES.index("obstacle")).any()) for _, b in eps]
+    pipe_class = office.CLASSES.index("obstacle")
+    with_pipe = [bool((b["segmentation"] == pipe_class).any()) for _, b in eps]
     assert 0 < sum(with_pipe) < 8, with_pipe
     for (a, b), pipe in zip(eps, with_pipe):
         np.testing.assert_array_equal(a["poses"][0], b["poses"][0])  # the same start
         np.testing.assert_array_equal(a["actions"], b["actions"])
-        assert (a["segmentation"] == office.CLASSES.index("obstacle")).any()
+        assert (a["segmentation"] == pipe_class).any()
         assert np.array_equal(a["images"], b["images"]) == pipe  # with the pipe: the episode unchanged

@@ -421,7 +421,7 @@ class OfficeWorld:
         else:
             raise RuntimeError("could not place the robot in free space")
         if self.pipe is not None and not pipe:
-            self._call(p.resetBasePositionAndOrientation, self.pipe, (*PIPE_AWAY, PIPE_HEIGHT / 2), (0, 0, 0, 1))
+            self._stand_pipe(PIPE_AWAY)
         self.pose = np.array([x, y, (th + math.pi) % (2 * math.pi) - math.pi])
         self._set_robot(x, y)
         return self.observe()
@@ -429,8 +429,10 @@ class OfficeWorld:
     def _place_pipe(self, x, y, target_xy, rng):
         """The obstacle of Table VIII: a standing pipe on the robot-target segment."""
         f = rng.uniform(0.4, 0.6)
-        px, py = x + f * (target_xy[0] - x), y + f * (target_xy[1] - y)
-        self._call(p.resetBasePositionAndOrientation, self.pipe, (px, py, PIPE_HEIGHT / 2), (0, 0, 0, 1))
+        self._stand_pipe((x + f * (target_xy[0] - x), y + f * (target_xy[1] - y)))
+
+    def _stand_pipe(self, xy):
+        self._call(p.resetBasePositionAndOrientation, self.pipe, (*xy, PIPE_HEIGHT / 2), (0, 0, 0, 1))
 
     def step(self, action) -> Observation:
         """Execute one action (d_alpha deg, d_v cm, d_omega deg); raises ValueError on a
