@@ -38,13 +38,15 @@ def command(module: str, argv) -> str:
     return " ".join(["python", "-m", f"experiments.{module}", *(sys.argv[1:] if argv is None else argv)])
 
 
-def add_arguments(p, seeds: str = "0:4", online: bool = False, model_set: bool = False) -> None:
-    """The options every experiment shares: --seeds, --trials (and --online-trials),
-    --set (and --model-set), --quick and --results."""
+def add_arguments(p, seeds: str = "0:4", online: bool = False, model_set: bool = False, unseen: bool = False) -> None:
+    """The options every experiment shares: --seeds, --trials (and --online-trials,
+    --unseen), --set (and --model-set), --quick and --results."""
     p.add_argument("--seeds", default=seeds, help="learner seeds, e.g. 0,1,2 or 0:4")
     p.add_argument("--trials", type=int, help="offline trials per policy (default: the recipe's, 500)")
     if online:
         p.add_argument("--online-trials", type=int, help="online trials per policy (default: the recipe's, 100)")
+    if unseen:
+        p.add_argument("--unseen", default="unseen-wide", help="online unseen targets (default: forty other objects)")
     p.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="FIELD=VALUE", help="learner fields")
     if model_set:
         p.add_argument("--model-set", dest="model_overrides", nargs="*", default=[], metavar="FIELD=VALUE",

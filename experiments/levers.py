@@ -1,11 +1,12 @@
 """The learning-quality levers as an ablation: each of the recipe's learner fields turned off, and the untried ones turned on.
 
     python -m experiments.levers --model runs/ta1 [--recipe approach] [--levers recipe,no-turn,...]
-        [--eval-data data/appr_eval_s2] [--seeds 0:4] [--online-trials 100] [--quick]
+        [--eval-data data/appr_eval_s2] [--seeds 0:4] [--online-trials 100] [--unseen unseen-wide] [--quick]
 
 Each lever is a set of learner fields on top of the recipe, learned in the same
 dreaming model for all seeds in one ``learn --seeds`` job and evaluated per seed
-offline and online at the seen targets (the trials' seed is the learn seed). The
+offline, online at the seen targets and online at ``--unseen`` (forty never-recorded
+objects by default; the trials' seed is the learn seed). The
 levers of the ``approach`` recipe that ask for no new model:
 
 - ``recipe``: the recipe itself; ``no-turn``: without its turn cost (``turn=0``);
@@ -34,7 +35,7 @@ from experiments import results as res
 NAME = "levers"
 LEVERS = {"recipe": (), "no-turn": ("turn=0",), "no-reach": ("reach=0",), "combined-starts": ("starts=combined",),
           "temperature": ("noise=1.15",), "shaping": ("shaping=10",), "wide": ("init_std=0.5",)}
-COLUMNS = ("offline", "seen")
+COLUMNS = ("offline", "seen", "unseen")
 
 
 def result_of(args, policy: str, seed: int, column: str) -> dict:
@@ -49,7 +50,7 @@ def main(argv=None):
     p.add_argument("--levers", default=",".join(LEVERS))
     p.add_argument("--runs", help="policy folders (default: <model>-levers; --quick: runs/levers-quick)")
     p.add_argument("--eval-data", help="offline trials' recording (default: the model's held-out episodes)")
-    common.add_arguments(p, online=True)
+    common.add_arguments(p, online=True, unseen=True)
     args = p.parse_args(argv)
     from dreamjax import config as C
 
@@ -73,16 +74,18 @@ def main(argv=None):
     base = mean.get("recipe")
     lines = [[f"`{lv}`", " ".join(LEVERS[lv]) or "(the recipe)",
               *(res.spread([r["success_rate"] for r in got[c]], 100, unit="%") for c in COLUMNS),
-              *((f"{100 * (mean[lv][c] - base[c]):+.1f}" for c in COLUMNS) if base and lv != "recipe" else ("-", "-"))]
+              *((f"{100 * (mean[lv][c] - base[c]):+.1f}" for c in COLUMNS) if base and lv != "recipe"
+               else ("-",) * len(COLUMNS))]
              for lv, got in table.items()]
     first = next(iter(table.values()))
     result = res.Result(NAME, f"The learning-quality levers on the `{args.recipe}` recipe's learner",
                         common.command(NAME, argv), args.recipe, seeds,
                         res.markdown_table(["lever", "fields on top of the recipe", "offline", "online, seen targets",
-                                            "offline vs recipe (points)", "online vs recipe (points)"], lines)
+                                            f"online, unseen ({args.unseen})", "offline vs recipe (points)",
+                                            "seen vs recipe (points)", "unseen vs recipe (points)"], lines)
                         + f"\n\nSuccess (mean +- std over learner seeds, each in brackets): offline over "
                         f"{first['offline'][0]['trials']} trials, online over {first['seen'][0]['trials']} trials "
-                        f"each; model `{args.model}`.", {"model": args.model, "table": table, "levers": LEVERS},
+                        f"each; model `{args.model}`.", {"model": args.model, "unseen": args.unseen, "table": table, "levers": LEVERS},
                         quick=args.quick)
     md, _ = res.write(result, common.results_dir(args))
     print(open(md).read())

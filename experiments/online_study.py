@@ -69,8 +69,7 @@ def main(argv=None):
     p.add_argument("--runs", help="policy folders (default: <model>-study; --quick: runs/study-quick)")
     p.add_argument("--eval-data", help="offline trials' recording (default: the model's held-out episodes)")
     p.add_argument("--tasks", default=",".join(TASKS))
-    p.add_argument("--unseen", default="unseen-wide", help="online unseen targets (default: forty other objects)")
-    common.add_arguments(p, online=True)
+    common.add_arguments(p, online=True, unseen=True)
     args = p.parse_args(argv)
     from dreamjax import config as C
 

@@ -3,6 +3,7 @@ import os
 
 import pytest
 
+from dreamjax.world import office
 from experiments import levers
 
 
@@ -13,8 +14,12 @@ def test_quick_levers_learn_each_lever_on_one_model_and_compare_with_the_recipe(
         cfg = json.load(open(os.path.join(runs, lever, "seed_0", "config.json")))
         assert cfg["config"]["turn"] == turn and cfg["model_abspath"] == os.path.abspath(os.path.join(runs, "model"))
     table = result.data["table"]
-    delta = 100 * (table["no-turn"]["seen"][0]["success_rate"] - table["recipe"]["seen"][0]["success_rate"])
+    deltas = [100 * (table["no-turn"][c][0]["success_rate"] - table["recipe"][c][0]["success_rate"])
+              for c in ("offline", "seen", "unseen")]
     md = open(os.path.join(runs, "results", "levers.md")).read()
-    assert "| `no-turn` | turn=0 |" in md and f"{delta:+.1f}" in md
+    row = next(line for line in md.splitlines() if line.startswith("| `no-turn` | turn=0 |"))
+    assert row.endswith(" | ".join(f"{d:+.1f}" for d in deltas) + " |")
+    unseen = json.load(open(os.path.join(runs, "no-turn", "seed_0", "eval_levers_unseen.json")))
+    assert unseen["targets"] == list(office.WIDE_UNSEEN_TARGETS) and "online, unseen (unseen-wide)" in md
     with pytest.raises(SystemExit):
         levers.main(["--quick", "--runs", runs, "--levers", "nope"])
