@@ -1,6 +1,13 @@
+import importlib
 import os
 import subprocess
 import sys
+
+# submitit's import runs logging.config.dictConfig, which closes every logging handler
+# made before it; absl's (made when JAX or orbax import absl) then closes the stream it
+# holds, which inside a test that swapped sys.stderr (capsys) is pytest's own capture
+# file, and pytest fails reading it. Imported here, before absl makes its handler.
+importlib.import_module("submitit")
 
 
 def _known_xla_flags(*flags: str) -> list[str]:

@@ -1,3 +1,4 @@
+import argparse
 import json
 import os
 
@@ -16,6 +17,8 @@ def test_a_sweep_vmaps_numeric_fields_runs_structural_ones_as_jobs_and_tables_ev
             "--trials", "2", "--jobs", "2"]
     t = sweep.main(argv)
     printed = capsys.readouterr().out
+    evaluation = f"sweep_eval_offline_{os.path.basename(eval_recording)}.json"
+    assert t["evaluation"] == evaluation
     assert "vmapped in each job: rl.lr; separate jobs: hidden" in printed
     names = [p["point"] for p in t["points"]]
     assert names == [os.path.join(f"hidden={h}", f"rl.lr={lr}") for h in (4, 6) for lr in ("0.001", "0.01")]
@@ -25,14 +28,14 @@ def test_a_sweep_vmaps_numeric_fields_runs_structural_ones_as_jobs_and_tables_ev
         for m in p["members"]:
             cfg = json.load(open(os.path.join(m["folder"], "config.json")))["config"]
             assert cfg["hidden"] == hidden and cfg["seed"] == m["seed"]  # the structural value reached the job
-            ev = json.load(open(os.path.join(m["folder"], "sweep_eval_offline.json")))
+            ev = json.load(open(os.path.join(m["folder"], evaluation)))
             assert ev["trials"] == 2 and ev["seed"] == m["seed"] and m["success_rate"] == ev["success_rate"]
         assert p["success_rate"]["mean"] == pytest.approx(sum(m["success_rate"] for m in p["members"]) / 2)
     assert json.load(open(os.path.join(out, sweep.TABLE_FILE)))["points"] == t["points"]
     assert "hidden=6/rl.lr=0.01" in printed and "0: " in printed
-    mtime = os.path.getmtime(os.path.join(t["points"][0]["members"][0]["folder"], "sweep_eval_offline.json"))
+    mtime = os.path.getmtime(os.path.join(t["points"][0]["members"][0]["folder"], evaluation))
     assert sweep.main(argv)["points"] == t["points"]  # rerun: everything finished is reused
-    assert os.path.getmtime(os.path.join(t["points"][0]["members"][0]["folder"], "sweep_eval_offline.json")) == mtime
+    assert os.path.getmtime(os.path.join(t["points"][0]["members"][0]["folder"], evaluation)) == mtime
 
 
 def test_sweep_fields_split_by_what_one_program_can_vary():
@@ -43,3 +46,13 @@ def test_sweep_fields_split_by_what_one_program_can_vary():
         sweep.parse_sweeps(["turn=0,1", "turn=2"])
     with pytest.raises(ValueError, match="field=v1,v2"):
         sweep.parse_sweeps(["turn"])
+
+
+def test_each_evaluation_of_a_member_has_a_file_of_its_own():
+    def name(evaluate, data=None, targets=None):
+        return os.path.basename(sweep.eval_path("m", argparse.Namespace(evaluate=evaluate, data=data, targets=targets)))
+    names = [name("offline"), name("offline", data="data/a/"), name("offline", data="data/b"), name("online"),
+             name("online", targets="unseen-wide"), name("online", targets="duck,mug"), name("online", targets="duck,cube")]
+    assert names[:5] == ["sweep_eval_offline_held-out.json", "sweep_eval_offline_a.json", "sweep_eval_offline_b.json",
+                         "sweep_eval_online_seen.json", "sweep_eval_online_unseen-wide.json"]
+    assert len(set(names)) == len(names) and all("," not in n for n in names)
