@@ -140,8 +140,9 @@ def sweep(out: str, cfg: LearnConfig, seeds, resume: bool = False, progress: boo
     policy run folder with its config's seed and values and the numbers that a run of
     that config alone gives, up to float32 round-off (full CMA-ES, for actors up to
     ``cmaes.full_max_dims`` parameters, up to the round-off of its eigendecomposition,
-    which its samples amplify). ``out/sweep.json`` records the seeds, the values and the
-    config. Returns each member's last metrics, in the order of :func:`members`.
+    which its samples amplify). Hundreds of updates can grow that round-off into another
+    policy (docs/learning.md, "A learning-rate sweep"). ``out/sweep.json`` records the
+    seeds, the values and the config. Returns each member's last metrics, in the order of :func:`members`.
 
     The grid's points are vmapped: they share the seed's key and differ only in the
     values, arrays in the compiled program (``learn.common.settings``). The seeds run
