@@ -85,7 +85,8 @@ def main(argv=None):
                                             "seen vs recipe (points)", "unseen vs recipe (points)"], lines)
                         + f"\n\nSuccess (mean +- std over learner seeds, each in brackets): offline over "
                         f"{first['offline'][0]['trials']} trials, online over {first['seen'][0]['trials']} trials "
-                        f"each; model `{args.model}`.", {"model": args.model, "unseen": args.unseen, "table": table, "levers": LEVERS},
+                        f"each; model `{args.model}`.",
+                        {"model": args.model, "unseen": args.unseen, "table": table, "levers": LEVERS},
                         quick=args.quick)
     md, _ = res.write(result, common.results_dir(args))
     print(open(md).read())

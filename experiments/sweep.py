@@ -12,8 +12,9 @@ job (``learn --seeds ... --sweep ...``, vmapped over the values); every other fi
 value through the launcher (:mod:`experiments.launch`), into ``OUT/<field>=<value>``.
 With ``--evaluate`` every member policy is then evaluated (one job each; the trials'
 seed is the member's learn seed; one file per recording or target set, so a second
-``--evaluate`` adds a column's numbers beside the first's). The table (mean, standard deviation and every
-member, per grid point) is printed and written to ``OUT/sweep_table.json``.
+``--evaluate`` adds its numbers beside the first's). The table (mean, standard
+deviation and every member, per grid point) is printed and written to
+``OUT/sweep_table.json``.
 Finished jobs are reused: rerunning the same command continues an interrupted sweep.
 """
 
@@ -104,25 +105,25 @@ def members(folder: str) -> list:
     return run.members(folder, cfg, record["seeds"], record.get("values", {}))
 
 
-def eval_path(member: str, args) -> str:
-    """The member's evaluation file, named by its mode and what it ran on (``--data``'s
-    folder name or the held-out episodes offline, ``--targets`` online), so that
-    evaluations on other recordings or targets sit beside it and are never reused for it."""
+def eval_name(args) -> str:
+    """Each member's file of this ``--evaluate``, named by its mode and what it ran on
+    (``--data``'s folder name or the held-out episodes offline, ``--targets`` online), so
+    that evaluations on other recordings or targets sit beside it and are never reused for it."""
     on = (args.targets or "seen") if args.evaluate == "online" else (
         os.path.basename(os.path.normpath(args.data)) if args.data else "held-out")
     if not re.fullmatch(r"[A-Za-z0-9_.-]{1,40}", on):
         on = "targets-" + hashlib.sha1(on.encode()).hexdigest()[:10]
-    return os.path.join(member, f"sweep_eval_{args.evaluate}_{on}.json")
+    return f"sweep_eval_{args.evaluate}_{on}.json"
 
 
 def eval_jobs(args, member_list: list) -> list:
     """One ``evaluate`` job per member not yet evaluated (the trials' seed = its learn seed)."""
-    jobs = []
+    jobs, name = [], eval_name(args)
     for folder, cfg in member_list:
-        if os.path.exists(eval_path(folder, args)):
+        if os.path.exists(os.path.join(folder, name)):
             continue
         argv = ["evaluate", "--policy", folder, "--mode", args.evaluate, "--seed", str(cfg.seed),
-                "--json", eval_path(folder, args), "--quiet"]
+                "--json", os.path.join(folder, name), "--quiet"]
         argv += ["--data", args.data] if args.data else []
         argv += ["--trials", str(args.trials)] if args.trials else []
         argv += ["--targets", args.targets] if args.targets else []
@@ -133,16 +134,15 @@ def eval_jobs(args, member_list: list) -> list:
 def table(args, learned: list) -> dict:
     """Per grid point (the member folder's parent): every member's final dreamed return
     and, with ``--evaluate``, success rate; their mean and standard deviation."""
-    points = {}
+    points, evaluation = {}, eval_name(args) if args.evaluate else None
     for folder, cfg in learned:
         history = json.load(open(os.path.join(folder, "metrics.json")))["updates"]
         row = {"seed": cfg.seed, "folder": folder, "return": history[-1]["return"] if history else None}
         if args.evaluate:
-            row["success_rate"] = json.load(open(eval_path(folder, args)))["success_rate"]
+            row["success_rate"] = json.load(open(os.path.join(folder, evaluation)))["success_rate"]
         name = os.path.relpath(os.path.dirname(folder), args.out)
         points.setdefault("." if name == "." else name, []).append(row)
-    out = {"command": args.command, "evaluation": os.path.basename(eval_path("", args)) if args.evaluate else None,
-           "points": []}
+    out = {"command": args.command, "evaluation": evaluation, "points": []}
     for name, rows in points.items():
         entry = {"point": name, "members": rows}
         for key in ("return", "success_rate"):

@@ -50,9 +50,10 @@ def test_sweep_fields_split_by_what_one_program_can_vary():
 
 def test_each_evaluation_of_a_member_has_a_file_of_its_own():
     def name(evaluate, data=None, targets=None):
-        return os.path.basename(sweep.eval_path("m", argparse.Namespace(evaluate=evaluate, data=data, targets=targets)))
+        return sweep.eval_name(argparse.Namespace(evaluate=evaluate, data=data, targets=targets))
     names = [name("offline"), name("offline", data="data/a/"), name("offline", data="data/b"), name("online"),
-             name("online", targets="unseen-wide"), name("online", targets="duck,mug"), name("online", targets="duck,cube")]
+             name("online", targets="unseen-wide"), name("online", targets="duck,mug"),
+             name("online", targets="duck,cube")]
     assert names[:5] == ["sweep_eval_offline_held-out.json", "sweep_eval_offline_a.json", "sweep_eval_offline_b.json",
                          "sweep_eval_online_seen.json", "sweep_eval_online_unseen-wide.json"]
     assert len(set(names)) == len(names) and all("," not in n for n in names)

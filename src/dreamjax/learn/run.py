@@ -142,7 +142,8 @@ def sweep(out: str, cfg: LearnConfig, seeds, resume: bool = False, progress: boo
     ``cmaes.full_max_dims`` parameters, up to the round-off of its eigendecomposition,
     which its samples amplify). Hundreds of updates can grow that round-off into another
     policy (docs/learning.md, "A learning-rate sweep"). ``out/sweep.json`` records the
-    seeds, the values and the config. Returns each member's last metrics, in the order of :func:`members`.
+    seeds, the values and the config. Returns each member's last metrics, in the order
+    of :func:`members`.
 
     The grid's points are vmapped: they share the seed's key and differ only in the
     values, arrays in the compiled program (``learn.common.settings``). The seeds run
