@@ -120,10 +120,11 @@ def eval_jobs(args, member_list: list) -> list:
     """One ``evaluate`` job per member not yet evaluated (the trials' seed = its learn seed)."""
     jobs, name = [], eval_name(args)
     for folder, cfg in member_list:
-        if os.path.exists(os.path.join(folder, name)):
+        path = os.path.join(folder, name)
+        if os.path.exists(path):
             continue
         argv = ["evaluate", "--policy", folder, "--mode", args.evaluate, "--seed", str(cfg.seed),
-                "--json", os.path.join(folder, name), "--quiet"]
+                "--json", path, "--quiet"]
         argv += ["--data", args.data] if args.data else []
         argv += ["--trials", str(args.trials)] if args.trials else []
         argv += ["--targets", args.targets] if args.targets else []
