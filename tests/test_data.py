@@ -224,6 +224,25 @@ def test_merge_holds_every_episode_in_order_and_refuses_parts_that_disagree(tiny
     assert not os.path.exists(str(tmp_path / "x"))
 
 
+def test_merge_joins_the_parts_targets_and_renumbers_their_episodes(tiny_recording, rec_copy, tmp_path):
+    path = os.path.join(rec_copy, data.MANIFEST)
+    manifest = json.load(open(path))
+    own = manifest["target_names"]
+    manifest["target_names"] = ["random_003", *own[::-1]]  # the copy's ids now name other objects
+    data.write_json(path, manifest)
+    m = data.merge(str(tmp_path / "both"), [tiny_recording, rec_copy])
+    assert m["target_names"] == [*own, "random_003"]
+    both, a, b = data.load(str(tmp_path / "both")), data.load(tiny_recording), data.load(rec_copy)
+    names = lambda rec: [rec.manifest["target_names"][i] for i in rec.target_id]
+    assert names(both) == names(a) + names(b) and names(b) != names(a)
+    assert np.array_equal(both.images, np.concatenate([a.images, b.images]))
+    manifest.pop("target_names")
+    data.write_json(path, manifest)
+    with pytest.raises(data.RecordingError, match="copy: no target_names while"):
+        data.merge(str(tmp_path / "x"), [tiny_recording, rec_copy])
+    assert not os.path.exists(str(tmp_path / "x"))
+
+
 def test_merge_validates_every_episode_before_writing(rec_copy, tiny_recording, tmp_path):
     rewrite(rec_copy, 2, actions=np.full((6, 3), np.nan, np.float32))
     with pytest.raises(data.RecordingError, match="episode_00002.npz"):

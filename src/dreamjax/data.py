@@ -205,7 +205,7 @@ def validate_episode(path: str, image_size, n_targets: int | None = None, n_clas
 
 
 # -- merging ------------------------------------------------------------------------
-MERGE_AGREE = ("source", "image_size", "target_names", "segmentation_classes")  # manifest fields parts share
+MERGE_AGREE = ("source", "image_size", "segmentation_classes")  # manifest fields parts share
 
 
 def _episode_checks(manifest: dict) -> tuple:
@@ -216,14 +216,32 @@ def _episode_checks(manifest: dict) -> tuple:
             len(manifest["segmentation_classes"]) if "segmentation_classes" in manifest else None)
 
 
+def merged_targets(roots, manifests) -> tuple:
+    """The merged recording's ``target_names``, every part's names in order of first
+    appearance (None where no part names its targets), and for each part the array
+    mapping its target ids to the merged ones (None where they stay)."""
+    named = ["target_names" in m for m in manifests]
+    if not any(named):
+        return None, [None] * len(roots)
+    if not all(named):
+        root = roots[named.index(False)]
+        raise RecordingError(f"{root}: no target_names while {roots[named.index(True)]} has them; "
+                             "the parts of a merged recording must all name their targets or none")
+    names = list(dict.fromkeys(n for m in manifests for n in m["target_names"]))
+    maps = [np.array([names.index(n) for n in m["target_names"]], np.int32) for m in manifests]
+    return names, [None if np.array_equal(mp, np.arange(len(mp))) else mp for mp in maps]
+
+
 def merge(out: str, roots) -> dict:
     """Write a new recording ``out`` holding every episode of ``roots`` in order (e.g. a
-    first, random round and a second one driven by a policy: the model trains on one
-    folder). The parts must agree on ``MERGE_AGREE`` and on the pipe (settings
-    ``obstacle``); the manifest is the first part's with ``episodes`` and ``parts``
-    (each root, its episode count and settings). Every episode is validated before
-    anything is written; the folder appears only when complete (written beside it
-    under ``.partial`` first). Returns the manifest."""
+    first, random round and a second one driven by a policy, or recordings of different
+    targets: the model trains on one folder). The parts must agree on ``MERGE_AGREE``
+    and on the pipe (settings ``obstacle``); their targets are joined
+    (:func:`merged_targets`), each episode's ``target_id`` renumbered where its part's
+    names moved. The manifest is the first part's with the joined ``target_names``,
+    ``episodes`` and ``parts`` (each root, its episode count and settings). Every episode
+    is validated before anything is written; the folder appears only when complete
+    (written beside it under ``.partial`` first). Returns the manifest."""
     roots = list(roots)
     if len(roots) < 2:
         raise ValueError(f"merge needs two or more recordings, got {len(roots)}")
@@ -240,19 +258,30 @@ def merge(out: str, roots) -> dict:
             if value != shared(first)[key]:
                 raise RecordingError(f"{root}: {key} {value!r} differs from {roots[0]}'s {shared(first)[key]!r}; "
                                      "the parts of a merged recording must agree")
-    sources = [episode_path(r, i) for r, m in zip(roots, manifests) for i in range(m["episodes"])]
-    for path in sources:
-        validate_episode(path, *_episode_checks(first))
+    names, maps = merged_targets(roots, manifests)
+    sources = [(episode_path(r, i), mp) for r, m, mp in zip(roots, manifests, maps) for i in range(m["episodes"])]
+    for root, m in zip(roots, manifests):
+        for i in range(m["episodes"]):
+            validate_episode(episode_path(root, i), *_episode_checks(m))
     partial = out.rstrip(os.sep) + ".partial"
     if os.path.isdir(partial):  # an interrupted merge's own leftovers
         for name in os.listdir(partial):
             os.remove(os.path.join(partial, name))
     os.makedirs(partial, exist_ok=True)
-    for i, path in enumerate(sources):
-        with open(path, "rb") as f:
-            blob = f.read()
-        atomic_write(episode_path(partial, i), lambda f: f.write(blob))
+    for i, (path, mp) in enumerate(sources):
+        if mp is None:
+            with open(path, "rb") as f:
+                blob = f.read()
+            atomic_write(episode_path(partial, i), lambda f: f.write(blob))
+        else:
+            with np.load(path) as z:
+                episode = {k: z[k] for k in z.files}
+            if "target_id" in episode:
+                episode["target_id"] = mp[int(episode["target_id"])]
+            write_episode(episode_path(partial, i), episode)
     manifest = {k: v for k, v in first.items() if k != "stats"}
+    if names is not None:
+        manifest["target_names"] = names
     manifest.update(created_by="dreamjax merge", episodes=len(sources),
                     parts=[{"root": os.path.abspath(r), "episodes": m["episodes"], "settings": m.get("settings")}
                            for r, m in zip(roots, manifests)])
