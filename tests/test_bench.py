@@ -83,7 +83,8 @@ def test_bench_train_recipe_times_the_recipes_own_steps(monkeypatch):
     assert (r["recipe"], r["batch"], r["rollout_steps"]) == ("tiny", TINY.model["train.batch"], 3)
     windows = 250 * 18  # 5,000 actions in 20-step episodes, 18 3-step windows each
     assert r["steps_per_epoch"] == int(windows * (1 - TINY.model["train.val_fraction"])) // TINY.model["train.batch"]
-    for form in ("joint", "transition_from_images", "transition_from_cache"):
+    for form in ("joint", "transition_from_images", "transition_from_cache", "joint_dense_per_step",
+                 "transition_from_cache_dense_per_step"):
         assert r[f"{form}_step_s"] > 0
     n = r["steps_per_epoch"]
     assert np.isclose(r["schedule_s_transition_from_cache"], n * (r["joint_step_s"] + r["transition_from_cache_step_s"]))

@@ -13,7 +13,9 @@ heads; default the ``approach`` recipe) on random windows, side by side: the joi
 step, the transition-only step from the images (the encoder and decoder passes
 included) and from cached posteriors (``losses.transition_only_loss``, what
 ``train-model`` runs in those epochs), and the time of the recipe's epochs at these
-rates for a 5,000-action recording of 20-step episodes.
+rates for a 5,000-action recording of 20-step episodes; the joint and cached steps
+also with the transition's dense 3x3 matrices built at every step
+(:class:`DensePerStep`) instead of once per loss.
 
 ``train-model``: examples (pairs) per second of one jitted training step of the
 dreaming model (Eq. 4 with Adam), in the matmul forms of ``model/layers.py`` and in
@@ -129,6 +131,14 @@ def bench_train_model(batch: int = 64, steps: int = 5, variant: str = "conv", pl
     return out
 
 
+class DensePerStep(DreamingModel):
+    """The model with each transition step building its own dense matrices of the 3x3
+    kernels (as before ``DreamingModel.with_dense_transition``), for the bench's comparison."""
+
+    def with_dense_transition(self, params):
+        return params
+
+
 def bench_train_recipe(name: str = "approach", steps: int = 5, episode_steps: int = 20, actions: int = 5000) -> dict:
     """Seconds per step of recipe ``name``'s joint step, its transition-only step from
     the images, and from cached posteriors (medians of ``steps`` after a compile), and
@@ -148,18 +158,23 @@ def bench_train_recipe(name: str = "approach", steps: int = 5, episode_steps: in
     cache = lambda x: losses.encode_frames(model, params, x.reshape(-1, *x.shape[-3:])).reshape(
         *x.shape[:-3], *model_cfg.state_shape()[:-1], -1)
     states = batch._replace(**{f: cache(getattr(batch, f)) for f in data.IMAGE_FIELDS if getattr(batch, f) is not None})
+    per_step = train.make_steps(DensePerStep(model_cfg), tc, optimizer)
     forms = {"joint": lambda k: fns.train(params, opt_state, k, batch, 1.0, 0, None, rel),
              "transition_from_images": lambda k: fns.train(params, opt_state, k, batch, 1.0, 0, None, rel, frozen=True),
-             "transition_from_cache": lambda k: fns.transition(params, opt_state, k, states, 1.0, None)}
+             "transition_from_cache": lambda k: fns.transition(params, opt_state, k, states, 1.0, None),
+             "joint_dense_per_step": lambda k: per_step.train(params, opt_state, k, batch, 1.0, 0, None, rel),
+             "transition_from_cache_dense_per_step": lambda k: per_step.transition(params, opt_state, k, states, 1.0,
+                                                                                   None)}
     out = {"recipe": name, "batch": tc.batch, "rollout_steps": tc.rollout_steps}
-    for form, fn in forms.items():
+    for fn in forms.values():
         jax.block_until_ready(fn(make_key(0)))
-        times = []
-        for i in range(steps):
+    times = {form: [] for form in forms}
+    for i in range(steps):  # the forms in turn, so that a change of the machine's speed reaches them all
+        for form, fn in forms.items():
             t0 = time.perf_counter()
             jax.block_until_ready(fn(make_key(i)))
-            times.append(time.perf_counter() - t0)
-        out[f"{form}_step_s"] = float(np.median(times))
+            times[form].append(time.perf_counter() - t0)
+    out.update({f"{form}_step_s": float(np.median(t)) for form, t in times.items()})
     windows = actions // episode_steps * (episode_steps - tc.rollout_steps + 1)
     per_epoch = int(windows * (1 - tc.val_fraction)) // tc.batch
     out["steps_per_epoch"] = per_epoch

@@ -363,6 +363,37 @@ def test_transition_epochs_from_cached_posteriors_match_the_joint_loss(trained, 
         dataclasses.replace(saved, train=dataclasses.replace(saved.train, mirror=True)))
 
 
+def test_the_transitions_dense_kernels_built_once_give_the_loss_and_gradient_of_every_form(trained, tiny_recording):
+    """with_dense_transition: the dense matrices of F's 3x3 kernels built once per loss
+    and shared by the rollout's steps give the same loss and gradient as building them
+    at every step and as the plain lax.conv forms; an ensemble's members keep their own."""
+    model, params, saved = train.load_run(trained)
+    assert model.cfg.grid == 2 and set(model.with_dense_transition(params)["transition_dense"]) == {
+        "conv_0", "conv_2", "action_conv_0"}
+
+    class PerStep(DreamingModel):
+        def with_dense_transition(self, p):
+            return p
+
+    rec = train.data.load(tiny_recording)
+    batch = rec.pairs(rec.window_pairs(3)[:4], 3)
+    tc = dataclasses.replace(saved.train, rollout_steps=3, still_weight=2.0)
+    forms = {"once": model, "per step": PerStep(model.cfg), "plain": DreamingModel(
+        dataclasses.replace(model.cfg, fast=False))}
+    got = {name: jax.value_and_grad(lambda p, m=m: losses.joint_loss(m, tc, p, make_key(2), batch, 2.0)[0])(params)
+           for name, m in forms.items()}
+    for name in ("per step", "plain"):
+        np.testing.assert_allclose(got["once"][0], got[name][0], rtol=1e-5)
+        for g, w in zip(jax.tree_util.tree_leaves(got["once"][1]), jax.tree_util.tree_leaves(got[name][1])):
+            np.testing.assert_allclose(g, w, rtol=1e-3, atol=1e-5)
+    ens = DreamingModel(dataclasses.replace(model.cfg, ensemble=2))
+    p2 = ens.init(make_key(4))
+    s, a = jnp.ones((3, *ens.cfg.state_shape())), batch.action[:3]
+    np.testing.assert_allclose(ens.step_members(ens.with_dense_transition(p2), ens.tile(s), a),
+                               ens.step_members(p2, ens.tile(s), a), rtol=1e-5, atol=1e-6)
+    assert "transition_dense" not in forms["plain"].with_dense_transition(params)
+
+
 def test_first_steps_stack_the_first_still_and_composed_predictions_in_one_pass(trained, tiny_recording):
     model, params, saved = train.load_run(trained)
     rec = train.data.load(tiny_recording)

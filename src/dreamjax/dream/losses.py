@@ -171,6 +171,7 @@ def joint_loss(model: DreamingModel, tc, params, key, batch, pos_weight, target=
     every predicted state (and ``train.target_view_weight`` times its in-view loss).
     The loss is the weighted sum of the named terms that are active (:func:`weighted_sum`).
     Returns (loss, named losses)."""
+    params = model.with_dense_transition(params)  # built once for the rollout's steps
     i_t, i_t1, g_t1 = batch.image, batch.next_image, batch.next_goal
     (x_t, w_t), (x_t1, w_t1) = split_mask(i_t, tc.target_weight), split_mask(i_t1, tc.target_weight)
     sg = jax.lax.stop_gradient
@@ -266,6 +267,7 @@ def transition_only_loss(model: DreamingModel, tc, params, key, states, pos_weig
     [mu | log_var] of each frame (:func:`encode_frames`) in place of the images. The same
     terms, with the same sampled state, as :func:`joint_loss` on the images, without its
     encoder and decoder passes. Returns (loss, named terms)."""
+    params = model.with_dense_transition(params)
     mu, log_var = split_cached(states.image)
     s = sample(mu, log_var, key) if model.cfg.has_decoder else mu
     first = first_steps(model, tc, params, s, states)

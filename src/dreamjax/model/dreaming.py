@@ -63,7 +63,7 @@ import numpy as np
 
 from dreamjax import actions as A
 from dreamjax.model import pretrained
-from dreamjax.model.layers import Conv, ConvTranspose2x, blur3, leaky_relu
+from dreamjax.model.layers import DENSE, Conv, ConvTranspose2x, blur3, dense_kernels, leaky_relu
 
 VARIANTS = ("conv", "linear", "tsd", "standard_reward", "imagenet", "e2c", "occupancy")
 ACTION_REPS = ("conv", "spatial", "linear")
@@ -414,11 +414,29 @@ class DreamingModel:
         """tsd: every target's decoding of s, (K, B, S, S, 3) (paper Fig. 7)."""
         return jax.vmap(lambda p: self.decoder.apply({"params": p}, s))(params["decoder"])
 
+    def with_dense_transition(self, params):
+        """``params`` with the transition's 3x3 SAME kernels also as dense matrices
+        (:func:`layers.dense_kernels`, under ``transition_dense``), which :meth:`step` and
+        :meth:`step_members` then use: a loss that steps the transition many times builds
+        them once, and each kernel's gradient is summed over the steps before its one
+        scatter (docs/performance.md). Unchanged for the plain forms (``fast`` off), a
+        vector state or a grid wider than 2x2."""
+        if not self.cfg.fast:
+            return params
+        dense = dense_kernels(params["transition"], self.cfg.grid)
+        return {**params, "transition_dense": dense} if dense else params
+
+    @staticmethod
+    def _transition_vars(params):
+        """The transition's variables: its params, and its dense kernels where built."""
+        dense = params.get("transition_dense")
+        return {"params": params["transition"], **({DENSE: dense} if dense else {})}
+
     def step(self, params, s, a):
         """f(s, a): (B, *state), (B, 3) physical actions -> next state (B, *state); with
         an ensemble, the members' mean."""
         if self.cfg.ensemble == 1:
-            return self.transition.apply({"params": params["transition"]}, s, a)
+            return self.transition.apply(self._transition_vars(params), s, a)
         return self.step_members(params, self.tile(s), a).mean(axis=0)
 
     def tile(self, s):
@@ -428,8 +446,8 @@ class DreamingModel:
     def step_members(self, params, s, a):
         """Each member k steps its own state: s (K, B, *state), a (B, 3) -> (K, B, *state)."""
         if self.cfg.ensemble == 1:
-            return self.transition.apply({"params": params["transition"]}, s[0], a)[None]
-        return jax.vmap(lambda p, sk: self.transition.apply({"params": p}, sk, a))(params["transition"], s)
+            return self.transition.apply(self._transition_vars(params), s[0], a)[None]
+        return jax.vmap(lambda v, sk: self.transition.apply(v, sk, a))(self._transition_vars(params), s)
 
     def dream_step(self, params, s, a, noise=None, key=None):
         """One dreamed step: (next state (B, *state), its goal probability (B,), the

@@ -151,8 +151,31 @@ fold2x.defvjp(lambda y: (fold2x(y), None), lambda _, g: (unfold2x(g),))
 unfold2x.defvjp(lambda x: (unfold2x(x), None), lambda _, g: (fold2x(g),))
 
 
+DENSE = "dense"  # the variable collection of :func:`dense_kernels`
+
+
+def dense_kernels(params: dict, grid: int) -> dict:
+    """The ``DENSE`` collection for the :class:`Conv` layers directly in ``params``
+    whose 3x3 SAME kernels act on a ``grid`` x ``grid`` grid of at most 2x2: each
+    kernel's :func:`dense_same_matrix` (a leading member axis kept), which those layers
+    then apply in place of building it. Built once, a matrix used at many steps (an
+    open-loop rollout) sums its gradient over them before one scatter back into the
+    kernel, where a matrix built at each step scatters each step's own."""
+    if grid * grid > 4:
+        return {}
+    dense = lambda k: dense_same_matrix(k, grid, grid)
+    out = {}
+    for name, layer in params.items():
+        k = layer.get("kernel") if isinstance(layer, dict) else None
+        if k is not None and k.ndim >= 4 and k.shape[-4:-2] == (3, 3):
+            out[name] = {"kernel": dense(k) if k.ndim == 4 else jax.vmap(dense)(k)}
+    return out
+
+
 class Conv(nn.Module):
-    """A conv layer with params ``kernel`` (k, k, Cin, Cout) and ``bias`` (Cout,)."""
+    """A conv layer with params ``kernel`` (k, k, Cin, Cout) and ``bias`` (Cout,); a
+    3x3 SAME one reads its dense matrix from the ``DENSE`` collection where the caller
+    passes it (:func:`dense_kernels`)."""
 
     features: int
     kernel_size: int
@@ -165,6 +188,9 @@ class Conv(nn.Module):
         k = self.param("kernel", nn.initializers.lecun_normal(),
                        (self.kernel_size, self.kernel_size, x.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        if self.has_variable(DENSE, "kernel"):  # the kernel's dense matrix, built once by the caller
+            b, h, w, _ = x.shape
+            return (x.reshape(b, -1) @ self.get_variable(DENSE, "kernel")).reshape(b, h, w, self.features) + bias
         f = conv2d if self.fast else conv2d_reference
         return f(x, k, self.stride, self.padding) + bias
 
