@@ -243,9 +243,9 @@ def cmd_bench(args):
               f"{r['transition_from_images_step_s'] * 1000:.0f} ms, from cached posteriors "
               f"{r['transition_from_cache_step_s'] * 1000:.0f} ms "
               f"({r['transition_from_images_step_s'] / r['transition_from_cache_step_s']:.2f}x faster)")
-        print(f"  with the transition's dense matrices built at every step: joint "
+        print(f"  with the transition's dense matrices built at every rollout step: joint "
               f"{r['joint_dense_per_step_step_s'] * 1000:.0f} ms, from cached posteriors "
-              f"{r['transition_from_cache_dense_per_step_step_s'] * 1000:.0f} ms (built once per step: "
+              f"{r['transition_from_cache_dense_per_step_step_s'] * 1000:.0f} ms (built once per training step: "
               f"{r['joint_dense_per_step_step_s'] / r['joint_step_s']:.2f}x and "
               f"{r['transition_from_cache_dense_per_step_step_s'] / r['transition_from_cache_step_s']:.2f}x faster)")
         print(f"  its epochs on 5,000 actions ({r['steps_per_epoch']} steps each): "

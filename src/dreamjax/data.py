@@ -259,25 +259,24 @@ def merge(out: str, roots) -> dict:
                 raise RecordingError(f"{root}: {key} {value!r} differs from {roots[0]}'s {shared(first)[key]!r}; "
                                      "the parts of a merged recording must agree")
     names, maps = merged_targets(roots, manifests)
-    sources = [(episode_path(r, i), mp) for r, m, mp in zip(roots, manifests, maps) for i in range(m["episodes"])]
-    for root, m in zip(roots, manifests):
-        for i in range(m["episodes"]):
-            validate_episode(episode_path(root, i), *_episode_checks(m))
+    sources = [(episode_path(r, i), _episode_checks(m), mp)
+               for r, m, mp in zip(roots, manifests, maps) for i in range(m["episodes"])]
+    for path, checks, _ in sources:
+        validate_episode(path, *checks)
     partial = out.rstrip(os.sep) + ".partial"
     if os.path.isdir(partial):  # an interrupted merge's own leftovers
         for name in os.listdir(partial):
             os.remove(os.path.join(partial, name))
     os.makedirs(partial, exist_ok=True)
-    for i, (path, mp) in enumerate(sources):
+    for i, (path, checks, mp) in enumerate(sources):
         if mp is None:
             with open(path, "rb") as f:
                 blob = f.read()
             atomic_write(episode_path(partial, i), lambda f: f.write(blob))
         else:
-            with np.load(path) as z:
-                episode = {k: z[k] for k in z.files}
+            episode = validate_episode(path, *checks)
             if "target_id" in episode:
-                episode["target_id"] = mp[int(episode["target_id"])]
+                episode["target_id"] = mp[episode["target_id"]]
             write_episode(episode_path(partial, i), episode)
     manifest = {k: v for k, v in first.items() if k != "stats"}
     if names is not None:

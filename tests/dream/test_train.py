@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from dreamjax import actions as A
+from dreamjax import bench
 from dreamjax import config as C
 from dreamjax import runs
 from dreamjax.dream import augment, losses, train
@@ -371,14 +372,10 @@ def test_the_transitions_dense_kernels_built_once_give_the_loss_and_gradient_of_
     assert model.cfg.grid == 2 and set(model.with_dense_transition(params)["transition_dense"]) == {
         "conv_0", "conv_2", "action_conv_0"}
 
-    class PerStep(DreamingModel):
-        def with_dense_transition(self, p):
-            return p
-
     rec = train.data.load(tiny_recording)
     batch = rec.pairs(rec.window_pairs(3)[:4], 3)
     tc = dataclasses.replace(saved.train, rollout_steps=3, still_weight=2.0)
-    forms = {"once": model, "per step": PerStep(model.cfg), "plain": DreamingModel(
+    forms = {"once": model, "per step": bench.DensePerStep(model.cfg), "plain": DreamingModel(
         dataclasses.replace(model.cfg, fast=False))}
     got = {name: jax.value_and_grad(lambda p, m=m: losses.joint_loss(m, tc, p, make_key(2), batch, 2.0)[0])(params)
            for name, m in forms.items()}
